@@ -2,7 +2,8 @@
 # The closed visual loop in simulation, without a launch system: starts `simulator`,
 # `line_detector`, `outer_loop` and `inner_loop` as separate processes (each with the scenario's
 # params file and use_sim_time), waits for the run to end, stops every process it started and
-# writes OUT/summary.json, OUT/run.csv, OUT/plots/*.png and OUT/logs/*.log.
+# writes OUT/summary.json, OUT/run.csv (the simulator's record with the outer loop's own,
+# OUT/outer_loop.csv, merged in by stamp), OUT/plots/*.png and OUT/logs/*.log.
 # Exit status: 0 when the run met its criteria, 1 when it did not, 2 on a usage or start error.
 set -uo pipefail
 
@@ -23,7 +24,8 @@ Usage: ./sim_loop.sh [options]
   -h, --help             this text
 
 Writes OUT/summary.json (criteria over the last 20 s, real-time factor, lockstep timeouts,
-detection rate, steady heave force), OUT/run.csv, OUT/plots/fig10_U_q.png, fig11_delta1.png,
+detection rate, steady heave force), OUT/run.csv (with OUT/outer_loop.csv, the outer loop's
+record, merged in), OUT/plots/fig10_U_q.png, fig11_delta1.png,
 fig12_wrench.png, errors.png and the processes' logs in OUT/logs/.
 EOF
 }
@@ -136,11 +138,12 @@ common=(--ros-args --params-file "$params" -p use_sim_time:=true)
 simulator --ros-args --params-file "$params" -p use_sim_time:=true \
   -p "mode:=$mode" -p "seed:=$seed" -p "duration_s:=$duration_f" \
   -p "record_csv:=$out/run.csv" -p "summary_json:=$out/simulator.json" \
+  -p record_servo_topics:=false \
   >"$out/logs/simulator.log" 2>&1 &
 pids[simulator]=$!
 line_detector "${common[@]}" >"$out/logs/line_detector.log" 2>&1 &
 pids[line_detector]=$!
-outer_loop "${common[@]}" -p "controller:=$controller" >"$out/logs/outer_loop.log" 2>&1 &
+outer_loop "${common[@]}" -p "controller:=$controller" -p "record_csv:=$out/outer_loop.csv" >"$out/logs/outer_loop.log" 2>&1 &
 pids[outer_loop]=$!
 inner_loop "${common[@]}" >"$out/logs/inner_loop.log" 2>&1 &
 pids[inner_loop]=$!
@@ -209,7 +212,10 @@ json.dump({"ok": ok == "true", "reason": reason or None,
                           for n, c in zip(names[1:], cpus)}}, open(path, "w"), indent=2)
 EOF
 
+# The outer loop wrote its own record (U, q, δ1, V_r, Ω_r of every tick) when it stopped: it is
+# merged into the simulator's run record by stamp (the simulator does not subscribe to /servo/*).
 python -m pipeline_servo.tools.run_summary "$out/run.csv" --params-file "$params" \
+  --servo-record "$out/outer_loop.csv" \
   --extra "$out/simulator.json" --extra "$out/processes.json" \
   --set "scenario=$scenario_name" --set "controller=$controller" --set "mode=$mode" \
   --set "seed=$seed" --out "$out/summary.json" >/dev/null

@@ -275,6 +275,44 @@ def test_outer_loop_matches_pure_core_on_frame_and_between_frames(ctx):
         rig.close()
 
 
+def test_outer_loop_record_csv_holds_what_it_published(ctx, tmp_path):
+    """record_csv: written when the node is destroyed, one row per published tick, the values of
+    the published messages exactly (the simulator's record merges it by stamp)."""
+    from pipeline_servo.tools.run_summary import SERVO_COLUMNS
+
+    path = tmp_path / "outer.csv"
+    rig = _outer_rig(ctx, sync_with_camera=False, record_csv=str(path))
+    closed = False
+    try:
+        p_C, eul = POSE
+        R = euler_to_R(*eul)
+        Omega = np.array([0.02, -0.03, 0.05])
+        t0 = 10 * SEC
+        rig.pub("/pipeline/borders", common.polygon_from_borders(
+            common.make_header(t0, "camera"), border_points(Pipeline(), p_C, R)))
+        rig.settle(0.05)
+        vel, d1 = rig.got["/servo/velocity_ref"], rig.got["/servo/delta1"]
+        for k in range(3):
+            rig.pub("/imu/data", imu(t0 + k * 20_000_000, R, Omega), common.SENSOR_QOS)
+            rig.wait(lambda k=k: len(vel) > k and len(d1) > k)
+        assert not path.exists()  # written at shutdown, not during the run
+        rig.close()
+        closed = True
+        lines = path.read_text().splitlines()
+        assert lines[0].split(",") == list(SERVO_COLUMNS)
+        rows = [[float(c) for c in line.split(",")] for line in lines[1:]]
+        assert len(rows) == 3
+        for k, row in enumerate(rows):
+            assert round(row[0] * 1e9) == t0 + k * 20_000_000
+            assert row[1:4] == vec(rig.got["/servo/U"][k].vector).tolist()
+            assert row[7:10] == vec(d1[k].vector).tolist()
+            assert row[10:13] == vec(vel[k].twist.linear).tolist()
+            assert row[13:16] == vec(vel[k].twist.angular).tolist()
+    finally:
+        if not closed:
+            rig.close()
+
+
 def test_outer_loop_waits_for_announced_borders(ctx):
     """sync_with_camera: a tick at t waits for the borders of an image announced at s <= t."""
     rig = _outer_rig(ctx, sync_with_camera=True, borders_wait_s=3.0)
@@ -1163,7 +1201,7 @@ def test_message_pump_takes_every_pending_message_in_one_pass(ctx, monkeypatch):
         time.sleep(0.3)  # delivered, not taken yet
         before = pump.wakeups
         n = pump.pump(1.0)
-        assert n >= 5 and pump.wakeups == before  # all taken at once, without waiting
+        assert n >= 5 and pump.wakeups == before + 1  # all taken in one pass, one wait
         assert [s.stamp_ns for s in rig.node._imu][-5:] == [SEC + k * 10_000_000
                                                              for k in range(1, 6)]
     finally:

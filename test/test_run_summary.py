@@ -157,6 +157,78 @@ def test_cli_exit_status_and_extra_not_ok(tmp_path):
     assert rs.main([str(bad), "--out", str(out)]) == 2
 
 
+def _servo_part(cols, rows_idx):
+    return [[cols[c][i] for c in rs.SERVO_COLUMNS] for i in rows_idx]
+
+
+def test_merge_servo_record_fills_the_columns_at_equal_stamps_exactly(tmp_path):
+    cols = _converging_run(duration=60.0)
+    n = cols["t"].size
+    servo_cols = [c for c in rs.SERVO_COLUMNS if c != "t"]
+    empty = dict(cols)
+    for c in servo_cols:
+        empty[c] = np.full(n, np.nan)  # the simulator without /servo/* subscriptions
+    rows = np.column_stack([empty[c] for c in rs.RUN_COLUMNS]).tolist()
+    run = rs.write_run_csv(tmp_path / "run.csv", rows)
+    assert not rs.evaluate_run(rs.read_run_csv(run), V_R)["passed"]  # unknown δ1, U
+    # the outer loop's record, in another order and with one more row (a tick after the end)
+    part = [*_servo_part(cols, range(n - 1, -1, -1)), [999.0] + [1.0] * 15]
+    servo = rs.write_servo_csv(tmp_path / "outer.csv", part)
+    out = tmp_path / "merged.csv"
+    m = rs.merge_servo_record(run, servo, out)
+    assert (m.run_rows, m.servo_rows, m.matched) == (n, n + 1, n)
+    rec = rs.read_run_csv(out)
+    for c in rs.RUN_COLUMNS:
+        np.testing.assert_array_equal(rec.columns[c], cols[c])
+    assert rs.evaluate_run(rec, V_R)["passed"]
+    # identical to writing the complete record at once (text for text)
+    full = rs.write_run_csv(tmp_path / "full.csv",
+                            np.column_stack([cols[c] for c in rs.RUN_COLUMNS]).tolist())
+    assert out.read_text() == full.read_text()
+
+
+def test_merge_servo_record_leaves_unmatched_rows_unknown_and_refuses_bad_files(tmp_path):
+    cols = _converging_run(duration=60.0)
+    n = cols["t"].size
+    rows = np.column_stack([cols[c] for c in rs.RUN_COLUMNS]).tolist()
+    for r in rows:
+        for c in rs.SERVO_COLUMNS[1:]:
+            r[rs.RUN_COLUMNS.index(c)] = None
+    run = rs.write_run_csv(tmp_path / "run.csv", rows)
+    servo = rs.write_servo_csv(tmp_path / "outer.csv", _servo_part(cols, range(n - 10)))
+    m = rs.merge_servo_record(run, servo)  # in place
+    assert m.matched == n - 10
+    rec = rs.read_run_csv(run)
+    assert np.isnan(rec.columns["delta1_y"][-10:]).all()
+    out = rs.evaluate_run(rec, V_R)
+    assert not out["criteria"]["no_nan"]["pass"]  # unknown values inside the window
+    bad = tmp_path / "bad.csv"
+    bad.write_text("t,U_x\n0,1\n")
+    with pytest.raises(rs.RunRecordError, match="missing columns"):
+        rs.merge_servo_record(run, bad)
+    with pytest.raises(rs.RunRecordError, match="cannot read"):
+        rs.merge_servo_record(run, tmp_path / "absent.csv")
+
+
+def test_cli_servo_record_is_merged_before_the_evaluation(tmp_path):
+    cols = _converging_run(duration=60.0)
+    rows = np.column_stack([cols[c] for c in rs.RUN_COLUMNS]).tolist()
+    for r in rows:
+        for c in rs.SERVO_COLUMNS[1:]:
+            r[rs.RUN_COLUMNS.index(c)] = None
+    run = rs.write_run_csv(tmp_path / "run.csv", rows)
+    out = tmp_path / "summary.json"
+    assert rs.main([str(run), "--out", str(out)]) == 1
+    servo = rs.write_servo_csv(tmp_path / "outer.csv",
+                               _servo_part(cols, range(cols["t"].size)))
+    assert rs.main([str(run), "--out", str(out), "--servo-record", str(servo)]) == 0
+    summary = json.loads(out.read_text())
+    assert summary["servo_record"]["matched"] == cols["t"].size
+    assert rs.main([str(run), "--out", str(out), "--servo-record",
+                    str(tmp_path / "absent.csv")]) == 1
+    assert "servo_record: not merged" in json.loads(out.read_text())["failures"]
+
+
 def test_plot_run_writes_the_three_figures_and_the_errors(tmp_path):
     from pipeline_servo.tools.plot_run import main as plot_main
     from pipeline_servo.tools.plot_run import plot_run

@@ -10,6 +10,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 pytestmark = pytest.mark.ros
@@ -207,10 +208,14 @@ def test_lockstep_without_answers_ends_after_consecutive_timeouts(ros_env, tmp_p
     assert "lockstep timeouts in a row" in summary["error"]
 
 
-def test_lockstep_records_the_outer_loop_topics_of_each_tick(ros_env, tmp_path, monkeypatch):
+@pytest.mark.parametrize("record_servo", [True, False])
+def test_lockstep_records_the_outer_loop_topics_of_each_tick(ros_env, tmp_path, monkeypatch,
+                                                             record_servo):
     """A probe plays all controllers and publishes /servo/U, q, delta1 and velocity_ref of each
     tick only *after* its wrench (as the outer loop does, references first): the record still
-    holds, at every tick, the values stamped with that tick."""
+    holds, at every tick, the values stamped with that tick. With ``record_servo_topics:
+    false`` the simulator does not subscribe to them (the outer loop keeps its own record) and
+    leaves those columns unknown."""
     for k in ("ROS_AUTOMATIC_DISCOVERY_RANGE", "ROS_DOMAIN_ID"):
         monkeypatch.setenv(k, ros_env[k])
     import rclpy
@@ -243,11 +248,16 @@ def test_lockstep_records_the_outer_loop_topics_of_each_tick(ros_env, tmp_path, 
     def on_image(m):
         pub_b.publish(PolygonStamped(header=m.header))
 
+    readers: list[int] = []
+
     def on_imu(m):
         t = stamp_to_ns(m.header.stamp)
         if t % 20_000_000:
             return
         n = t // 20_000_000
+        if n == 10:
+            readers.extend(node.count_subscribers(f"/servo/{name}") for name in
+                           ("U", "q", "delta1", "velocity_ref"))
         pub_w.publish(WrenchStamped(header=m.header))
         time.sleep(0.01)  # the plot topics well after the wrench
         for i, name in enumerate(("U", "q", "delta1")):
@@ -264,7 +274,8 @@ def test_lockstep_records_the_outer_loop_topics_of_each_tick(ros_env, tmp_path, 
     ex = SingleThreadedExecutor(context=ctx)
     ex.add_node(node)
     proc = _start(ros_env, tmp_path, "-p", "mode:=lockstep", "-p", "duration_s:=1.0",
-                  "-p", "wait_for_peers_s:=20.0", "-p", "lockstep_timeout_s:=5.0")
+                  "-p", "wait_for_peers_s:=20.0", "-p", "lockstep_timeout_s:=5.0",
+                  "-p", f"record_servo_topics:={str(record_servo).lower()}")
     try:
         deadline = time.monotonic() + 60.0
         while proc.poll() is None and time.monotonic() < deadline:
@@ -284,5 +295,12 @@ def test_lockstep_records_the_outer_loop_topics_of_each_tick(ros_env, tmp_path, 
     rec = read_run_csv(tmp_path / "run.csv").columns
     n = (rec["t"] / 0.02).round()
     assert len(n) == 51
+    if not record_servo:
+        # the probe's own velocity_ref subscription is the only reader left
+        assert readers == [0, 0, 0, 1]
+        for c in ("U_x", "q_x", "delta1_x", "V_r_x"):
+            assert np.isnan(rec[c]).all()
+        return
+    assert readers == [1, 1, 1, 2]
     assert (rec["U_x"] == n).all() and (rec["q_x"] == n + 1000).all()
     assert (rec["delta1_x"] == n + 2000).all() and (rec["V_r_x"] == -n).all()

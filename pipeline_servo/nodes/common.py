@@ -782,13 +782,19 @@ class MessagePump:
     machine, which dominates a lockstep simulation: 100 Hz IMU and ``/clock``, 50 Hz control).
     This loop keeps one wait set and, at each wake-up, runs every ready callback:
 
-    1. all messages already received, subscription by subscription in creation order
-       (``take_message``, the call ``rclpy.wait_for_message`` uses), so the ``/clock`` of the
-       time source is applied before the timers are looked at;
+    1. all messages already received on the subscriptions the wait reported ready,
+       subscription by subscription in creation order (``take_message``, the call
+       ``rclpy.wait_for_message`` uses), so the ``/clock`` of the time source is applied before
+       the timers are looked at;
     2. every ready timer (``timers=True``): ``call_timer`` then its callback — timers of the
        node clock follow ``/clock`` under ``use_sim_time`` exactly as with the executor;
-    3. every pending service request (``services=True``), e.g. the parameter services
-       (``get``/``set``/``list``/``describe_parameters``): callback, then the response.
+    3. every pending request of the services the wait reported ready (``services=True``), e.g.
+       the parameter services (``get``/``set``/``list``/``describe_parameters``): callback,
+       then the response.
+
+    Only what the wait reported is looked at (``get_ready_entities``, as rclpy's executor
+    does): polling every subscription and the node's six parameter services after each
+    wake-up cost more than the callbacks of a lockstep tick.
 
     The SIGINT/SIGTERM guard condition wakes it up; :meth:`spin` returns when the context is
     shut down. Not covered (unused by these nodes): clients, waitables (QoS event handlers:
@@ -809,7 +815,7 @@ class MessagePump:
         self.taken = 0
         """Callbacks run so far (messages, timers and service requests)."""
         self.wakeups = 0
-        """Waits that returned (the loop's wake-ups)."""
+        """Waits made (the loop's wake-ups; a wait returns at once when something is ready)."""
         self.refresh()
 
     def refresh(self) -> None:
@@ -818,29 +824,64 @@ class MessagePump:
         self._subs = list(node.subscriptions)
         self._timers = list(node.timers) if self._use_timers else []
         self._services = list(node.services) if self._use_services else []
+        self._sub_ptrs = [(sub.handle.pointer, sub) for sub in self._subs]
+        self._srv_ptrs = [(srv.handle.pointer, srv) for srv in self._services]
         sizes = (len(self._subs), len(self._timers), len(self._services))
         if sizes != self._sizes:
             self._ws = _rclpy.WaitSet(sizes[0], 1, sizes[1], 0, sizes[2], 0,
                                       node.context.handle)
             self._sizes = sizes
 
-    def take_all(self) -> int:
-        """Run the callbacks of all messages, timers and requests ready now; how many ran."""
+    def _run_timers(self) -> int:
         n = 0
-        for sub in self._subs:
-            n += take_waiting(sub)
         for tmr in self._timers:
             if tmr.handle.is_timer_ready():
                 tmr.handle.call_timer()
                 tmr.callback()
                 n += 1
+        return n
+
+    @staticmethod
+    def _serve(srv: Any) -> int:
+        n = 0
+        while True:
+            request, header = srv.handle.service_take_request(srv.srv_type.Request)
+            if header is None:
+                return n
+            srv.send_response(srv.callback(request, srv.srv_type.Response()), header)
+            n += 1
+
+    def take_all(self) -> int:
+        """Run the callbacks of all messages, timers and requests ready now; how many ran."""
+        n = 0
+        for sub in self._subs:
+            n += take_waiting(sub)
+        n += self._run_timers()
         for srv in self._services:
-            while True:
-                request, header = srv.handle.service_take_request(srv.srv_type.Request)
-                if header is None:
-                    break
-                srv.send_response(srv.callback(request, srv.srv_type.Response()), header)
-                n += 1
+            n += self._serve(srv)
+        self.taken += n
+        return n
+
+    def _take_ready(self, ws: Any) -> int:
+        """Like :meth:`take_all`, for the subscriptions and services ``ws`` reported ready.
+
+        Subscriptions and services are level-triggered in ``rcl_wait`` (ready while they hold
+        data), so one that is not in the ready list has nothing to take; timers are few and
+        polled (a ``/clock`` message taken in this pass can make one due).
+        """
+        n = 0
+        ready = ws.get_ready_entities("subscription")
+        if ready:
+            for ptr, sub in self._sub_ptrs:
+                if ptr in ready:
+                    n += take_waiting(sub)
+        n += self._run_timers()
+        if self._srv_ptrs:
+            ready = ws.get_ready_entities("service")
+            if ready:
+                for ptr, srv in self._srv_ptrs:
+                    if ptr in ready:
+                        n += self._serve(srv)
         self.taken += n
         return n
 
@@ -852,11 +893,13 @@ class MessagePump:
         subscriptions stay queued (no wake-up, no context switch) and are taken with the rest
         after the wait. Returns the number of callbacks run.
         """
-        n = self.take_all()
-        if n or (timeout_s is not None and timeout_s <= 0.0) or not self._node.context.ok():
-            return n
-        timeout_ns = -1 if timeout_s is None else int(timeout_s * 1e9)
+        if not self._node.context.ok():
+            return 0
+        timeout_ns = -1 if timeout_s is None else max(0, int(timeout_s * 1e9))
         if wake_on is not None:
+            n = self.take_all()
+            if n or timeout_ns == 0:
+                return n
             key = tuple(id(sub) for sub in wake_on)
             ws = self._subset_ws.get(key)
             if ws is None:
@@ -869,6 +912,8 @@ class MessagePump:
             ws.wait(timeout_ns)
             self.wakeups += 1
             return self.take_all()
+        # the whole node: one wait (it returns at once when something is ready already), then
+        # the callbacks of what it reported ready
         ws = self._ws
         ws.clear_entities()
         for sub in self._subs:
@@ -880,7 +925,7 @@ class MessagePump:
         ws.add_guard_condition(self._sigint.handle)
         ws.wait(timeout_ns)
         self.wakeups += 1
-        return self.take_all()
+        return self._take_ready(ws)
 
     def spin(self) -> None:
         """Run callbacks until the context is shut down (SIGINT, SIGTERM, ``rclpy.shutdown``)."""

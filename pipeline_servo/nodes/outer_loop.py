@@ -24,6 +24,12 @@ subscriptions one after the other and may have passed them when they arrived): a
 the simulator sent before the tick's IMU sample has reached this process before that sample
 (one sender's samples reach a process's shared-memory port in order), so it is always seen.
 
+Record (parameter ``record_csv``): every published tick is kept (stamp, ``U``, ``q``, ``δ1``,
+``V_r``, ``Ω_r``; :data:`tools.run_summary.SERVO_COLUMNS`) and written to the file when the node
+is destroyed (SIGINT/SIGTERM; a killed process writes nothing). ``sim_loop.sh`` merges it into the
+simulator's run record by stamp, so that the simulator needs no subscription to ``/servo/*``: the
+plot topics are then published to no reader, and cost next to nothing.
+
 Failsafe: when no valid borders have been received for ``feature_timeout_s`` (empty polygons,
 invalid polygons, degenerate features, or none at all since start), the node stops servoing on
 stale features and *holds*: ``V_r = 0`` and ``Ω_r`` reduced to the levelling terms
@@ -43,6 +49,7 @@ from __future__ import annotations
 import sys
 from collections import deque
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -87,6 +94,7 @@ from pipeline_servo.nodes.common import (
     stamp_to_ns,
     take_waiting,
 )
+from pipeline_servo.tools.run_summary import write_servo_csv
 
 NODE_NAME = "outer_loop"
 
@@ -144,6 +152,9 @@ PARAMS: tuple[ParamSpec, ...] = (
               read_only=True),
     ParamSpec("sensor_qos", "best_effort", "QoS of /imu/data and /camera/camera_info",
               read_only=True, choices=("best_effort", "reliable")),
+    ParamSpec("record_csv", "", "write every published tick (stamp, U, q, δ1, V_r, Ω_r) to "
+              "this CSV file when the node shuts down ('' = no record; "
+              "tools.run_summary.SERVO_COLUMNS)", read_only=True),
 )
 
 OUTER_KEYS = ("k_u", "k_omega", "K1", "K2", "q_star", "v_r", "r_C", "mu_epsilon", "mu_n",
@@ -261,6 +272,7 @@ class OuterLoopNode(Node):
         self._mode = MODE_WAITING
         self._reset_state()
         self.last_output: TickOutput | None = None
+        self._record: list[tuple[float, ...]] | None = [] if v["record_csv"] else None
         self._delta2_text = Lazy(lambda: np.round(self._delta2, 4).tolist())
         self._delta1_text = Lazy(lambda: f"{float(np.linalg.norm(self._delta1_prev)):.4f}")
 
@@ -571,6 +583,27 @@ class OuterLoopNode(Node):
         self._pub_q.publish(vectors_cdr(stamp_ns, fid, q))
         self._pub_d1.publish(vectors_cdr(stamp_ns, fid, d1))
         self.counters.inc("ticks")
+        if self._record is not None:
+            self._record.append((stamp_ns * 1e-9, *U, *q, *d1, *ref.V_r, *ref.Omega_r))
+
+    def write_record(self) -> Path | None:
+        """Write the ticks kept so far to ``record_csv`` (``None`` when there is no record)."""
+        record = getattr(self, "_record", None)  # None too when __init__ failed before it
+        if record is None:
+            return None
+        return write_servo_csv(self._values["record_csv"], record)
+
+    def destroy_node(self) -> None:
+        """Write the record (``record_csv``), then destroy the node."""
+        try:
+            path = self.write_record()
+        except OSError as e:
+            self.get_logger().error(f"record not written: {e}")
+        else:
+            if path is not None:
+                self.get_logger().info(f"record of {len(self._record or ())} ticks: {path}")
+            self._record = None  # written once (rclpy may destroy the node twice)
+        super().destroy_node()
 
     @property
     def mode(self) -> str:

@@ -38,7 +38,10 @@ true pose and velocities, the outer loop's ``/servo/U``, ``/servo/q``, ``/servo/
 (``sim.pipe_geometry.lateral_and_height_errors`` w.r.t. ``desired_distance(|q_star|)``) and
 whether the latest borders were a detection. In lockstep, once the tick's wrench is in, the
 simulator also waits (≤ ``SERVO_WAIT_S``) for the outer loop's ``/servo/*`` of that tick when an
-outer loop publishes them, so the record does not depend on delivery order. After
+outer loop publishes them, so the record does not depend on delivery order. With
+``record_servo_topics: false`` the simulator does not subscribe to ``/servo/*`` at all and leaves
+those columns empty: the outer loop then keeps its own record (its ``record_csv``), which
+``sim_loop.sh`` merges into this one by stamp (``tools.run_summary.merge_servo_record``). After
 ``duration_s`` of simulated time (or on SIGINT/SIGTERM) the rows go to ``record_csv`` and the
 run's figures (real-time factor, lockstep timeouts, detection rate, saturation, sensor counters)
 to ``summary_json``; the node exits 0.
@@ -225,6 +228,10 @@ PARAMS: tuple[ParamSpec, ...] = (
               choices=("best_effort", "reliable")),
     ParamSpec("record_csv", "", "run-record CSV written at the end ('' = none)",
               read_only=True),
+    ParamSpec("record_servo_topics", True, "record the outer loop's /servo/velocity_ref, U, "
+              "q, delta1 (subscribing to them); false when the outer loop keeps its own record "
+              "(its record_csv, merged by stamp: sim_loop.sh), which spares four deliveries a "
+              "tick", read_only=True),
     ParamSpec("summary_json", "", "simulator summary JSON written at the end ('' = none)",
               read_only=True),
     ParamSpec("world_frame", "world_ned", "frame of the ground-truth pose (NED)",
@@ -362,11 +369,13 @@ class SimulatorNode(Node):
         # the high-rate answers come as serialized bytes (nodes.cdr: no message objects)
         self.sub_wrench = self.create_subscription(WrenchStamped, "/control/wrench",
                                                    self._on_wrench, COMMAND_QOS, raw=True)
-        self.create_subscription(TwistStamped, "/servo/velocity_ref", self._on_vref, COMMAND_QOS,
-                                 raw=True)
-        for name in ("U", "q", "delta1"):
-            self.create_subscription(Vector3Stamped, f"/servo/{name}",
-                                     self._make_vec_cb(name), COMMAND_QOS, raw=True)
+        self.record_servo = bool(self.v["record_servo_topics"])
+        if self.record_servo:
+            self.create_subscription(TwistStamped, "/servo/velocity_ref", self._on_vref,
+                                     COMMAND_QOS, raw=True)
+            for name in ("U", "q", "delta1"):
+                self.create_subscription(Vector3Stamped, f"/servo/{name}",
+                                         self._make_vec_cb(name), COMMAND_QOS, raw=True)
         # --- what came back
         self.borders_stamp = -1
         self.borders_detected = False
@@ -466,8 +475,9 @@ class SimulatorNode(Node):
         if ready and self.count_publishers("/servo/delta1") >= 1:
             # with the outer loop on the graph, also the controllers' own inputs (borders → outer
             # loop, references → inner loop): a first message lost there would change the run
+            mine = 1 if self.record_servo else 0  # this node's own subscriptions
             ready = (self.count_subscribers("/pipeline/borders") >= 2
-                     and self.count_subscribers("/servo/velocity_ref") >= 2
+                     and self.count_subscribers("/servo/velocity_ref") >= 1 + mine
                      and self.count_subscribers("/servo/accel_ref") >= 1)
         return ready
 
@@ -485,7 +495,8 @@ class SimulatorNode(Node):
             pump.pump(0.05)
             time.sleep(0.05)
         if self.peers_found:
-            self.servo_expected = (self.count_publishers("/servo/delta1") >= 1
+            self.servo_expected = (self.record_servo
+                                   and self.count_publishers("/servo/delta1") >= 1
                                    and self.count_publishers("/servo/velocity_ref") >= 1)
             settle_end = time.monotonic() + float(self.v["startup_settle_s"])
             while time.monotonic() < settle_end and self.context.ok():
@@ -684,7 +695,7 @@ class SimulatorNode(Node):
         k = 0
         while self.context.ok() and (n_steps is None or k <= n_steps):
             t_ns = k * self.dt_ns
-            pump.take_all()
+            pump.pump(0.0)
             if cam.due(t_ns):
                 self._publish_camera(t_ns)
                 if self.lockstep:

@@ -49,6 +49,14 @@ RUN_COLUMNS: tuple[str, ...] = (
 )
 """Header of the run-record table (COMMON run-record format)."""
 
+SERVO_COLUMNS: tuple[str, ...] = (
+    "t", "U_x", "U_y", "U_z", "q_x", "q_y", "q_z", "delta1_x", "delta1_y", "delta1_z",
+    "V_r_x", "V_r_y", "V_r_z", "Omega_r_x", "Omega_r_y", "Omega_r_z",
+)
+"""Header of the outer loop's own record (``outer_loop`` parameter ``record_csv``): what it
+published at each tick, ``t`` = the stamp [s]. :func:`merge_servo_record` puts it into a run
+record."""
+
 
 class RunRecordError(ValueError):
     """A run record that cannot be evaluated (missing columns, too short, unreadable)."""
@@ -67,14 +75,24 @@ def format_cell(x: float | None) -> str:
 
 def write_run_csv(path: str | Path, rows: Sequence[Sequence[float | None]]) -> Path:
     """Write rows (each in :data:`RUN_COLUMNS` order) with the header; returns the path."""
+    return _write_table(path, RUN_COLUMNS, rows)
+
+
+def write_servo_csv(path: str | Path, rows: Sequence[Sequence[float | None]]) -> Path:
+    """Write the outer loop's record (rows in :data:`SERVO_COLUMNS` order); returns the path."""
+    return _write_table(path, SERVO_COLUMNS, rows)
+
+
+def _write_table(path: str | Path, header: Sequence[str],
+                 rows: Sequence[Sequence[float | None]]) -> Path:
     p = Path(path)
     p.parent.mkdir(parents=True, exist_ok=True)
     with p.open("w", newline="") as f:
         w = csv.writer(f)
-        w.writerow(RUN_COLUMNS)
+        w.writerow(header)
         for r in rows:
-            if len(r) != len(RUN_COLUMNS):
-                raise RunRecordError(f"row has {len(r)} values, expected {len(RUN_COLUMNS)}")
+            if len(r) != len(header):
+                raise RunRecordError(f"row has {len(r)} values, expected {len(header)}")
             w.writerow([format_cell(x) for x in r])
     return p
 
@@ -125,6 +143,78 @@ def read_run_csv(path: str | Path) -> RunRecord:
             else:
                 bad += 1
     return RunRecord({h: data[:, j].copy() for j, h in enumerate(header)}, bad)
+
+
+@dataclass(frozen=True)
+class MergeResult:
+    """What :func:`merge_servo_record` did: rows of each record and run rows filled."""
+
+    run_rows: int
+    servo_rows: int
+    matched: int
+
+
+def _read_table(path: Path, required: Sequence[str]) -> tuple[list[str], list[list[str]]]:
+    try:
+        with path.open(newline="") as f:
+            reader = csv.reader(f)
+            header = [h.strip() for h in next(reader)]
+            rows = list(reader)
+    except (OSError, StopIteration, csv.Error) as exc:
+        raise RunRecordError(f"cannot read {path}: {exc}") from exc
+    missing = [c for c in required if c not in header]
+    if missing:
+        raise RunRecordError(f"{path}: missing columns {missing}")
+    for i, row in enumerate(rows):
+        if len(row) != len(header):
+            raise RunRecordError(f"{path}: row {i + 2} has {len(row)} cells, header {len(header)}")
+    return header, rows
+
+
+def _stamp_key(cell: str, where: str) -> int:
+    try:
+        return round(float(cell) * 1e9)
+    except ValueError as exc:
+        raise RunRecordError(f"{where}: stamp {cell!r} is not a number") from exc
+
+
+def merge_servo_record(run_csv: str | Path, servo_csv: str | Path,
+                       out_csv: str | Path | None = None) -> MergeResult:
+    """Put the outer loop's record into a run record, row by row at equal stamps.
+
+    The cells of :data:`SERVO_COLUMNS` (but ``t``) of every run row whose ``t`` equals a stamp
+    of ``servo_csv`` (compared in integer nanoseconds) are replaced by that row's cells, text
+    for text (values stay exact); the other run rows are left as they are (unknown cells stay
+    unknown, and the criteria then fail inside the window). Written to ``out_csv`` (default:
+    ``run_csv`` itself). Raises :class:`RunRecordError` on an unreadable or incomplete file.
+    """
+    run_p, servo_p = Path(run_csv), Path(servo_csv)
+    header, rows = _read_table(run_p, RUN_COLUMNS)
+    s_header, s_rows = _read_table(servo_p, SERVO_COLUMNS)
+    cols = [c for c in SERVO_COLUMNS if c != "t"]
+    src = [s_header.index(c) for c in cols]
+    dst = [header.index(c) for c in cols]
+    st = s_header.index("t")
+    by_stamp = {_stamp_key(r[st], f"{servo_p} row {i + 2}"): r for i, r in enumerate(s_rows)}
+    t = header.index("t")
+    matched = 0
+    merged: list[list[str]] = []
+    for i, row in enumerate(rows):
+        got = by_stamp.get(_stamp_key(row[t], f"{run_p} row {i + 2}"))
+        if got is None:
+            merged.append(row)
+            continue
+        new = list(row)
+        for j_src, j_dst in zip(src, dst, strict=True):
+            new[j_dst] = got[j_src]
+        merged.append(new)
+        matched += 1
+    out = Path(out_csv) if out_csv is not None else run_p
+    with out.open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(header)
+        w.writerows(merged)
+    return MergeResult(run_rows=len(rows), servo_rows=len(s_rows), matched=matched)
 
 
 # ------------------------------------------------------------------------------------- criteria
@@ -354,7 +444,18 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="extra top-level string entries of the summary")
     ap.add_argument("--out", type=Path, help="write the summary JSON here")
+    ap.add_argument("--servo-record", type=Path, metavar="FILE",
+                    help="the outer loop's record (SERVO_COLUMNS): merged into the run record "
+                         "at equal stamps first, and the run record rewritten with it")
     a = ap.parse_args(argv)
+    merge: dict[str, Any] | None = None
+    if a.servo_record is not None:
+        try:
+            m = merge_servo_record(a.csv, a.servo_record)
+        except RunRecordError as exc:
+            merge = {"ok": False, "error": str(exc)}
+        else:
+            merge = {"file": str(a.servo_record), **asdict(m)}
     if a.params_file is not None:
         try:
             over = params_from_file(a.params_file)
@@ -377,6 +478,10 @@ def main(argv: list[str] | None = None) -> int:
         key, _, value = kv.partition("=")
         result[key] = value
     failures = [k for k, c in result.get("criteria", {}).items() if not c["pass"]]
+    if merge is not None:
+        result["servo_record"] = merge
+        if merge.get("ok") is False:
+            failures.append("servo_record: not merged")
     for extra in a.extra:
         try:
             part = json.loads(extra.read_text())
