@@ -547,3 +547,64 @@ def test_a_border_is_not_paired_with_an_edge_inside_the_pipe_at_320x240():
              "old": _wrong_detections(frames, cam, {"band_min_outer_salience": 0.0})}
     assert n_bad["new"] == 0, n_bad
     assert n_bad["old"] >= 4, n_bad  # the test can fail
+
+
+# far, faint pipes (2.4-3.9 m, 34-59 px wide at 640x480; benchmark frames): gravel and sand in
+# moderately turbid water, tiles in murky water; the Canny/Hough searches find no pair
+FAINT_FAR_PIPE_FRAMES = (162, 219, 1223, 752, 1154, 1171, 1367)
+
+
+def test_projection_search_finds_faint_far_pipes():
+    frames = _bench_frames(FAINT_FAR_PIPE_FRAMES, CAM)
+    assert all(res.truth.fully_in_view for res in frames)
+    n_found, n_old = 0, 0
+    for res in frames:
+        det = LineDetector(DetectorParams(tracking=False), CAM)
+        d = det.detect(res.image)
+        if d.borders is not None:
+            assert max(border_errors(d, res.truth, CAM)[1]) < 3.0, res.truth.stamp_s
+            n_found += det.counters.get("projection", 0) == 1
+        old = DetectorParams(tracking=False, projection_search=False)
+        n_old += LineDetector(old, CAM).detect(res.image).borders is not None
+    assert n_found >= 6, n_found
+    assert n_old == 0, n_old  # without the projection search: nothing (the test can fail)
+
+
+def test_projection_search_is_not_fooled_by_rows_of_stones():
+    # gravel, clear water, 0.7 m, pipe partly in view (benchmark frame 121, 640x480): two rows
+    # of large stones 26 px apart made a projection pair; the far pipes it is meant for are
+    # wider (proj_min_width_px)
+    frames = _bench_frames((121,), CAM)
+    n_wrong = {"new": _wrong_detections(frames, CAM, {}),
+               "old": _wrong_detections(frames, CAM, {"proj_min_width_px": 8.0})}
+    assert n_wrong == {"new": 0, "old": 1}, n_wrong
+
+
+def test_projection_search_is_off_at_320x240():
+    # gravel in moderately turbid water at 320x240 (benchmark frames): there the colour
+    # channel's borders are located only to 2-5 px, and the projection search (if run) reports
+    # wrong borders
+    cam = CameraModel.default(320, 240)
+    frames = _bench_frames((70, 219, 548, 1051), cam)
+    assert all(res.truth.fully_in_view for res in frames)
+    n_wrong = {"new": _wrong_detections(frames, cam, {}),
+               "old": _wrong_detections(frames, cam, {"proj_min_image_width": 0})}
+    assert n_wrong["new"] == 0, n_wrong
+    assert n_wrong["old"] >= 3, n_wrong  # the test can fail
+
+
+def test_projection_search_invents_no_pipe_on_no_pipe_frames():
+    # every no-pipe frame of the fixed tests' scenes at 640x480, projection search forced on
+    # every frame (also where the Canny/Hough search would find no pair anyway)
+    for floor in ("sand", "gravel", "tiles"):
+        for turb in (0.1, 0.35):
+            r = Renderer(CAM, SceneParams(floor=floor, turbidity=turb, noise_sigma=3.0,
+                                          jpeg_quality=75, seed=31), PIPE)
+            for k, (h, y, yaw) in enumerate([(3.5, 12.0, 0.3), (2.5, -8.0, 1.2)]):
+                res = r.render(*_pose(h, y, 0.05, -0.05, yaw), stamp_s=0.1 * k)
+                assert not res.truth.in_view
+                det = LineDetector(DetectorParams(tracking=False), CAM)
+                det._check(res.image)  # the input checks also prepare the first pyramid level
+                det._grey_small = det._small
+                det._use(det._use_colour(res.image), "colour")
+                assert det._detect_projection() is None, (floor, turb, k)

@@ -67,6 +67,20 @@ keeps Canny + ``cv2.HoughLines`` at its heart and adds what makes it reliable:
    borders and a centre line that differs from the floor outside both borders by
    ``colour_interior_ratio`` of their steps (rejects bands between the edges of different grout
    lines). The track remembers the channel it was found on.
+   **Projection search** (``projection_search``, colour input at least
+   ``proj_min_image_width`` wide): when the colour search finds no pair either. A thin pipe
+   far away (3–4 m, 30–45 px wide at 640 px) on gravel in turbid water is visible by eye but
+   gives no Canny edge chain (the floor's stones break it), and even its true borders fail
+   the per-line tests (edge points of 5-sample profiles scatter over the stones). Instead:
+   projections ``P(φ, ρ)`` (mean along the line; :meth:`LineDetector._radon`) of the
+   colour-opponent channel on the pyramid level about ``proj_width_px`` wide, every
+   ``proj_angle_step_deg``; a step filter along ``ρ``; pairs of opposite-sign steps of
+   ``proj_min_snr`` robust spreads, ``proj_min_width_px``–``proj_max_width_px`` apart, with
+   no step inside as strong as the weaker border (:meth:`LineDetector._projection_pairs`).
+   The ``proj_max_candidates`` best are refined border by border on strip projections at
+   full resolution (fine angle and offset, :meth:`LineDetector._strip_refine`), measured
+   with ``proj_stations`` long-averaged profiles and the per-line tests, and paired with
+   every pair test of step 6, the band-profile tests whatever the confidence.
 8. **Tracking** (``tracking``): the borders are predicted with constant velocity; the predicted
    borders are first re-measured directly (``track_direct``, search ``±track_search_px``, no
    Canny/Hough); when that fails, Canny + Hough run in a band of ``±track_roi_px`` around each
@@ -83,6 +97,7 @@ Line representation (internal): ``l = (a, b, c)`` with ``a² + b² = 1`` and ``a
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -289,6 +304,60 @@ class DetectorParams:
         0.5, 0.05, 1.0, "one good border alone: Hough again within max_pair_angle_deg of it "
         "with this fraction of the vote threshold, to find the other border")
     min_confidence: float = _p(0.5, 0.0, 1.0, "below this: no pipeline")
+    # -- projection search (fallback when the Canny/Hough searches find no pair)
+    projection_search: bool = _p(
+        True, None, None, "colour images: when the Canny/Hough searches (grey, then colour) "
+        "find no pair, search pairs of opposite steps in projections (Radon-like sums along "
+        "lines) of the colour-opponent channel on a coarse pyramid level: a faint, thin pipe "
+        "on a textured floor in turbid water gives no Canny edge chain")
+    proj_min_image_width: int = _p(
+        480, 0, 8192, "the projection search runs on images at least this wide [px]: at "
+        "320×240 the colour channel's borders (JPEG's chroma at half that resolution) were "
+        "located only to 2–5 px, and it gave more wrong than correct detections there")
+    proj_width_px: int = _p(
+        160, 40, 1280, "the projections are taken on the first pyramid level at most 1.5 "
+        "times this wide [px]")
+    proj_angle_step_deg: float = _p(1.5, 0.25, 10.0, "angle step of the projections [deg]")
+    proj_min_line_fraction: float = _p(
+        0.4, 0.05, 1.0, "projection lines shorter (inside the image) than this fraction of "
+        "the level's smaller side are not used")
+    proj_border_px: int = _p(
+        4, 0, 20, "rows and columns next to the level's border that are not projected (image "
+        "border effects) [px of the level]")
+    proj_step_px: int = _p(
+        2, 1, 10, "half-width of the step filter on a projection profile [px of the level]")
+    proj_min_snr: float = _p(
+        4.0, 0.0, 100.0, "min step of a candidate pair's weaker border in its projection "
+        "profile over the robust spread (1.48 MAD) of the steps of all projections")
+    proj_min_width_px: float = _p(
+        28.0, 1.0, 2000.0, "min apparent width of a pipe found by the projection search [px, "
+        "scaled]: the 0.2 m pipe is about 31 px wide at 4 m, the benchmark's largest height; "
+        "narrower projection pairs on gravel were rows of stones")
+    proj_max_width_px: float = _p(
+        64.0, 2.0, 4000.0, "max apparent width of a pipe found by the projection search [px, "
+        "scaled]: it is meant for thin, far pipes (the Canny/Hough search finds close ones); "
+        "the strip refinement of a wide pipe's border can lock onto its shading")
+    proj_max_candidates: int = _p(3, 1, 20, "candidate pairs of the projection search refined")
+    proj_refine_angle_deg: float = _p(
+        0.25, 0.05, 2.0, "strip refinement of each candidate border: projections of a strip "
+        "along it at full resolution, rotated in steps of this [deg] within "
+        "±proj_angle_step_deg")
+    proj_refine_step_px: float = _p(
+        3.0, 1.0, 20.0, "half-width of the step filter of the strip projection [px, scaled]")
+    proj_stations: int = _p(
+        12, 4, 100, "then the per-line measurement and tests: this many profiles across the "
+        "line, each averaged along its share of the line (faint borders on texture)")
+    proj_measure_search_px: float = _p(
+        1.5, 0.25, 10.0, "edge search half-width of that measurement [px, scaled]")
+    proj_smooth_px: int = _p(
+        2, 0, 10, "that measurement locates an edge on the gradient averaged over 2 × this "
+        "+ 1 px across the line [px, scaled] (soft, noisy borders)")
+    proj_edge_min_gradient: float = _p(
+        1.0, 0.0, 255.0, "edge_min_gradient of that measurement [DN/px] (the smoothed "
+        "gradient of a soft border)")
+    proj_inlier_tol_px: float = _p(
+        2.0, 0.1, 10.0, "inlier_tol_px of that measurement [px, scaled; not below "
+        "inlier_tol_px] (the edge points of a soft border scatter more)")
     # -- tracking
     tracking: bool = _p(True, None, None, "search around the previous borders first")
     track_roi_px: float = _p(24.0, 2.0, 200.0, "half-width of the band around a predicted border")
@@ -443,6 +512,35 @@ def _line_angle(l: Line) -> float:
     return math.atan2(l[0], -l[1]) % math.pi
 
 
+@functools.lru_cache(maxsize=8)
+def _radon_geometry(
+    H: int, W: int, step_deg: float, border: int, min_fraction: float
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """Geometry of the projections of an ``H × W`` image (see :meth:`LineDetector._radon`).
+
+    Returns ``(phis (A,), mats (A, 2, 3), counts (A, D))``: the angles, the ``warpAffine``
+    matrices and the lengths of the lines inside the image (without ``border`` px along its
+    edges; 0 for lines shorter than ``min_fraction`` of the smaller side), read-only.
+    """
+    D = math.ceil(math.hypot(H, W)) + 2
+    cx, cy, dc = (W - 1) / 2.0, (H - 1) / 2.0, (D - 1) / 2.0
+    phis = np.radians(np.arange(0.0, 180.0, step_deg))
+    ones = np.zeros((H, W), np.float32)
+    ones[border:H - border, border:W - border] = 1.0
+    mats = np.empty((len(phis), 2, 3))
+    counts = np.zeros((len(phis), D))
+    for i, ph in enumerate(phis):
+        co, si = math.cos(ph), math.sin(ph)
+        mats[i] = [[co, si, dc - co * cx - si * cy], [-si, co, dc + si * cx - co * cy]]
+        r = cv2.warpAffine(ones, mats[i], (D, D), flags=cv2.INTER_LINEAR,
+                           borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        n = cv2.reduce(r, 0, cv2.REDUCE_SUM, dtype=cv2.CV_32F)[0]
+        counts[i] = np.where(n >= min_fraction * min(H, W), n, 0.0)
+    for a in (phis, mats, counts):
+        a.flags.writeable = False
+    return phis, mats, counts
+
+
 class LineDetector:
     """Stateful border detector (see the module docstring). ``detect(image) -> Detection``."""
 
@@ -494,6 +592,13 @@ class LineDetector:
                 if det_c.borders is not None:
                     det, channel = det_c, "colour"
                     self._count("colour")
+            if (det.borders is None and p.projection_search and colour is not None
+                    and self.camera.width >= p.proj_min_image_width):
+                self._use(self._use_colour(colour), "colour")
+                det_p = self._detect_projection()
+                if det_p is not None:
+                    det, channel = det_p, "colour"
+                    self._count("projection")
         if det.borders is not None and det.lines_px is not None:
             w = self._pair_width(det.lines_px[0], det.lines_px[1])
             pred = None
@@ -751,7 +856,8 @@ class LineDetector:
 
     def _measure_batch(
         self, lines: list[Line] | NDArray[np.float64], n_st: int, half: float, n_iter: int,
-        along: tuple[float, ...], far_step: bool = False,
+        along: tuple[float, ...], far_step: bool = False, smooth: int = 0,
+        min_gradient: float | None = None, inlier_tol: float | None = None,
     ) -> dict[str, NDArray[np.float64]] | None:
         """Refine many lines at once on the full-resolution grey image (vectorised).
 
@@ -760,7 +866,9 @@ class LineDetector:
         ``cv2.remap`` for everything), the gradient maximum within ``±half`` px (either sign
         when ``polarity_free``) with a parabolic sub-pixel fit, then ``n_iter`` Tukey-weighted
         total-least-squares refits (scale ``3 × inlier_tol_px``, the first weights from the
-        offsets to the input line), and the test values on the inliers.
+        offsets to the input line), and the test values on the inliers. ``smooth > 0``: the
+        edge is located on the gradient averaged over ``2 smooth + 1`` offsets (soft, noisy
+        borders of the projection search; the sharpness still uses the unsmoothed gradient).
         """
         p = self.params
         sc = self._px_scale
@@ -793,11 +901,15 @@ class LineDetector:
         g = np.zeros_like(prof)
         g[:, :, 1:-1] = 0.5 * (prof[:, :, 2:] - prof[:, :, :-2])
         win = np.abs(offs) <= half
+        gl = g
+        if smooth > 0:
+            gl = cv2.blur(g.reshape(N * K, T).astype(np.float32), (2 * smooth + 1, 1),
+                          borderType=cv2.BORDER_REPLICATE).reshape(N, K, T).astype(float)
         if p.polarity_free:
-            gw = np.where(win[None, None, :], np.abs(g), -np.inf)
+            gw = np.where(win[None, None, :], np.abs(gl), -np.inf)
         else:
-            pol = np.where(np.sum(g[:, :, win], axis=(1, 2)) >= 0, 1.0, -1.0)
-            gw = np.where(win[None, None, :], pol[:, None, None] * g, -np.inf)
+            pol = np.where(np.sum(gl[:, :, win], axis=(1, 2)) >= 0, 1.0, -1.0)
+            gw = np.where(win[None, None, :], pol[:, None, None] * gl, -np.inf)
         km = np.clip(np.argmax(gw, axis=2), 1, T - 2)
         g1 = np.take_along_axis(gw, km[:, :, None], axis=2)[:, :, 0]
         g0 = np.take_along_axis(gw, km[:, :, None] - 1, axis=2)[:, :, 0]
@@ -808,9 +920,10 @@ class LineDetector:
         safe = np.where(den < -1e-9, den, -1.0)
         dlt = np.clip(np.where(den < -1e-9, 0.5 * (g0 - g2) / safe, 0.0), -0.5, 0.5)
         e_off = offs[km] + dlt
-        valid = g1 >= p.edge_min_gradient
+        valid = g1 >= (p.edge_min_gradient if min_gradient is None else min_gradient)
         pts = st + e_off[:, :, None] * L[:, None, :2]
-        c_t = max(3.0 * p.inlier_tol_px, 1.0)
+        tol = p.inlier_tol_px if inlier_tol is None else inlier_tol
+        c_t = max(3.0 * tol, 1.0)
         r = e_off
         nrm, c = L[:, :2], L[:, 2]
         for _ in range(max(1, n_iter)):
@@ -818,7 +931,7 @@ class LineDetector:
             w = np.where(valid & (np.abs(r) < c_t), (1.0 - u * u) ** 2, 0.0)
             nrm, c = self._tls_batch(pts, w, L)
             r = np.sum(pts * nrm[:, None, :], axis=2) + c[:, None]
-        inl = valid & (np.abs(r) <= p.inlier_tol_px)
+        inl = valid & (np.abs(r) <= tol)
         n_in = inl.sum(axis=1)
         # the refined edge crosses each profile at offset ≈ e_off − r (along the old normal)
         e_ref = e_off - r * np.sum(nrm * L[:, :2], axis=1)[:, None]
@@ -915,6 +1028,11 @@ class LineDetector:
         m = self._measure_batch(lines, p.n_stations, p.refine_search_px, 3, along, far_step=True)
         if m is None:
             return []
+        return self._measured_from(m)
+
+    def _measured_from(self, m: dict[str, NDArray[np.float64]]) -> list[_Measured]:
+        """The per-line tests on the values of :meth:`_measure_batch` (lines with ≥ 3 inliers)."""
+        p = self.params
         out = []
         for i in range(len(m["support"])):
             if m["n_inliers"][i] < 3:
@@ -1249,7 +1367,7 @@ class LineDetector:
         return t_in / step, t_out / step
 
     def _best_pair(
-        self, cands: list[_Measured], track: _Track | None
+        self, cands: list[_Measured], track: _Track | None, force_band: bool = False
     ) -> tuple[_Measured, _Measured, float] | None:
         p = self.params
         good = [m for m in cands if m.ok and not self._is_thin_line_side(m, cands)]
@@ -1296,7 +1414,7 @@ class LineDetector:
             conf *= min(1.0, contrast / (1.5 * max(p.min_step_contrast, 1e-6)))
             if conf < p.min_confidence:
                 continue  # a less likely pair may still be confident enough
-            gated = conf <= p.band_check_confidence and (
+            gated = (force_band or conf <= p.band_check_confidence) and (
                 p.band_min_salience > 0 or p.band_max_overshoot < 10.0
                 or p.band_max_roughness < 10.0)
             if min(m1.sharpness, m2.sharpness) < p.pair_min_sharpness:
@@ -1379,6 +1497,206 @@ class LineDetector:
         if good:
             return self._single(max(good, key=lambda m: m.support), len(lines))
         return Detection(None, 0.0, None, "no_pipe", n_candidates=len(lines))
+
+    # ------------------------------------------------------------------ projection search
+    def _radon(self) -> tuple[NDArray[np.float64], NDArray[np.float64], int, tuple[float, float]]:
+        """Projection profiles of the current channel's coarse level: ``(phis, P, level, (h, w))``.
+
+        ``P[i, j]``: mean of the level image along the line ``cos φ_i (x − c_x) + sin φ_i
+        (y − c_y) = j − (D − 1)/2`` (``c`` the level's centre, ``D`` its diagonal + 2), ``nan``
+        where the line inside the image is shorter than ``proj_min_line_fraction`` of the
+        smaller side. One ``warpAffine`` of (image, ones) per angle, columns summed.
+        """
+        p = self.params
+        img = self._small
+        level = 1
+        while img.shape[1] > 1.5 * p.proj_width_px:
+            img = cv2.pyrDown(img)
+            level += 1
+        f = img.astype(np.float32)
+        H, W = f.shape
+        b = p.proj_border_px
+        if b > 0:
+            f[:b], f[H - b:], f[:, :b], f[:, W - b:] = 0.0, 0.0, 0.0, 0.0
+        phis, mats, counts = _radon_geometry(H, W, p.proj_angle_step_deg, b,
+                                             p.proj_min_line_fraction)
+        D = counts.shape[1]
+        P = np.full(counts.shape, np.nan)
+        for i in range(len(phis)):
+            r = cv2.warpAffine(f, mats[i], (D, D), flags=cv2.INTER_LINEAR,
+                               borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+            s = cv2.reduce(r, 0, cv2.REDUCE_SUM, dtype=cv2.CV_32F)[0]
+            ok = counts[i] > 0
+            P[i, ok] = s[ok] / counts[i, ok]
+        return phis, P, level, (H, W)
+
+    def _projection_pairs(
+        self, phis: NDArray[np.float64], P: NDArray[np.float64], H: int, W: int
+    ) -> list[tuple[float, int, float, float, float]]:
+        """Candidate pairs ``(snr, angle index, ρ1, ρ2, sign of the step at ρ1)``, best first.
+
+        ``ρ`` in level px from the level's centre.
+
+        Step filter ``S(j) = mean P[j, j + s) − mean P[j − s, j)`` (``s = proj_step_px``); its
+        local extrema beyond ``proj_min_snr`` robust spreads pair up when they have opposite
+        signs (one border darkens, the other brightens: the pipe differs from the floor on
+        both sides), a width in ``[min_width_px, max_width_px]`` (scaled to the level) and no
+        step inside the band as strong as the weaker border.
+        """
+        p = self.params
+        s = p.proj_step_px
+        n_a, n = P.shape
+        fin = np.isfinite(P)
+        cs = np.concatenate([np.zeros((n_a, 1)), np.cumsum(np.where(fin, P, 0.0), axis=1)], 1)
+        cn = np.concatenate([np.zeros((n_a, 1)), np.cumsum(fin, axis=1)], 1)
+        j = np.arange(s, n - s + 1)
+        okj = ((cn[:, j + s] - cn[:, j]) == s) & ((cn[:, j] - cn[:, j - s]) == s)
+        S = np.where(okj, (cs[:, j + s] - 2.0 * cs[:, j] + cs[:, j - s]) / s, 0.0)
+        A = np.abs(S)
+        if int(okj.sum()) < 20:
+            return []
+        sigma = 1.4826 * float(np.median(A[okj])) + 1e-6
+        thr = p.proj_min_snr * sigma
+        scale = self.camera.width / W
+        w_lo = max(p.min_width_px, p.proj_min_width_px * self._px_scale) / scale
+        w_hi = min(p.max_width_px, p.proj_max_width_px * self._px_scale) / scale
+        rho = j - 0.5 - (n - 1) / 2.0
+        ext = np.zeros_like(okj)
+        ext[:, 1:-1] = (A[:, 1:-1] >= thr) & (A[:, 1:-1] >= A[:, :-2]) & (A[:, 1:-1] > A[:, 2:])
+        out = []
+        for i in np.nonzero(ext.sum(axis=1) >= 2)[0]:
+            ks = np.nonzero(ext[i])[0]
+            for a in range(len(ks)):
+                for b in range(a + 1, len(ks)):
+                    ka, kb = ks[a], ks[b]
+                    wd = rho[kb] - rho[ka]
+                    if wd > w_hi:
+                        break
+                    if wd < w_lo or S[i, ka] * S[i, kb] >= 0:
+                        continue
+                    weak = min(A[i, ka], A[i, kb])
+                    lo, hi = ka + 2 * s, kb - 2 * s
+                    if hi > lo and float(A[i, lo:hi].max()) >= weak:
+                        continue
+                    out.append((weak / sigma, int(i), float(rho[ka]), float(rho[kb]),
+                                float(np.sign(S[i, ka]))))
+        out.sort(key=lambda t: -t[0])
+        return out
+
+    def _detect_projection(self) -> Detection | None:
+        """Projection search on the current channel (see the module docstring, step 7)."""
+        p = self.params
+        phis, P, level, (H, W) = self._radon()
+        cands = self._projection_pairs(phis, P, H, W)
+        step = p.proj_angle_step_deg
+        chosen: list[tuple[float, int, float, float, float]] = []
+        for c in cands:
+            if any(min(abs(c[1] - k[1]), len(phis) - abs(c[1] - k[1])) * step < 4.0 * step
+                   and abs(c[2] - k[2]) < 3 and abs(c[3] - k[3]) < 3 for k in chosen):
+                continue
+            chosen.append(c)
+            if len(chosen) >= p.proj_max_candidates:
+                break
+        sc = 2.0**level
+        off = (sc - 1.0) / 2.0
+        cx, cy = (W - 1) / 2.0, (H - 1) / 2.0
+        for _, i, r1, r2, sg1 in chosen:
+            co, si = math.cos(phis[i]), math.sin(phis[i])
+            ms = []
+            for r, sg in ((r1, sg1), (r2, -sg1)):
+                l0 = np.array([co, si, -(sc * (r + co * cx + si * cy) + off * (co + si))])
+                lu = self._undistort_line(l0)
+                if float(lu[:2] @ l0[:2]) < 0:
+                    lu = -lu
+                lr = self._strip_refine(lu, sg, sc)
+                ms.append(None if lr is None else self._measure_projected(lr))
+            if any(m is None or not m.ok for m in ms):
+                self._count("projection_line_failed")
+                continue
+            pair = self._best_pair([m for m in ms if m is not None], None, force_band=True)
+            if pair is None:
+                self._count("projection_pair_failed")
+                continue
+            return self._make_detection(pair[0], pair[1], pair[2], "detected", len(chosen))
+        return None
+
+    def _strip_refine(self, ln: Line, sign: float, level_scale: float) -> Line | None:
+        """Refine a coarse border by projections of a strip along it (full resolution).
+
+        The line is rotated about its chord's midpoint by ``±proj_angle_step_deg`` in steps of
+        ``proj_refine_angle_deg`` and shifted by ``±2`` level px; for each rotation the strip
+        is averaged along the line and the step filter (half-width ``proj_refine_step_px``)
+        applied across it; the largest step of the expected sign ``sign`` (along the normal),
+        refined by parabolas in offset and angle, gives the line. A blurred, noisy border
+        is located by its projection to a fraction of a pixel, and its angle to a fraction
+        of a degree, where edge points of single profiles scatter over pixels.
+        """
+        p = self.params
+        seg = self._chord(ln, margin=0.0)
+        if seg is None:
+            return None
+        mid = seg.mean(axis=0)
+        half_len = 0.5 * float(np.hypot(*(seg[1] - seg[0])))
+        h = max(1, round(p.proj_refine_step_px * self._px_scale))
+        R = math.ceil(2.0 * level_scale) + h
+        offs = np.arange(-R, R + 1, dtype=float)
+        t = np.arange(-half_len, half_len + 1e-9, max(1.0, 2.0 * self._px_scale))
+        n_d = max(1, round(p.proj_angle_step_deg / p.proj_refine_angle_deg))
+        dd = np.radians(p.proj_refine_angle_deg) * np.arange(-n_d, n_d + 1)
+        a0 = math.atan2(ln[1], ln[0])
+        nrm = np.stack([np.cos(a0 + dd), np.sin(a0 + dd)], axis=1)  # (A, 2)
+        wdir = np.stack([-nrm[:, 1], nrm[:, 0]], axis=1)
+        pts = (mid[None, None, None, :] + offs[None, :, None, None] * nrm[:, None, None, :]
+               + t[None, None, :, None] * wdir[:, None, None, :])  # (A, O, T, 2)
+        Pi = self._to_image_px(pts).astype(np.float32).reshape(len(dd), -1, 2)
+        v = cv2.remap(self._gray_f, Pi, None, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
+                      borderValue=float("nan")).reshape(len(dd), offs.size, t.size)
+        inside = np.isfinite(v).all(axis=1)  # (A, T): whole strip across in the image
+        n_in = inside.sum(axis=1)
+        if int(n_in.min()) < 8:
+            return None
+        prof = np.where(inside[:, None, :], v, 0.0).sum(axis=2) / n_in[:, None]  # (A, O)
+        c = np.concatenate([np.zeros((len(dd), 1)), np.cumsum(prof, axis=1)], axis=1)
+        k = np.arange(h, offs.size - h + 1)  # step between samples k − 1 and k
+        S = sign * (c[:, k + h] - 2.0 * c[:, k] + c[:, k - h]) / h
+        ia, ik = np.unravel_index(int(np.argmax(S)), S.shape)
+        if S[ia, ik] <= 0:
+            return None
+
+        def vertex(y0: float, y1: float, y2: float) -> float:
+            den = y0 - 2.0 * y1 + y2
+            return float(np.clip(0.5 * (y0 - y2) / den, -0.5, 0.5)) if den < -1e-12 else 0.0
+
+        do = vertex(S[ia, ik - 1], S[ia, ik], S[ia, ik + 1]) if 0 < ik < S.shape[1] - 1 else 0.0
+        da = vertex(S[ia - 1, ik], S[ia, ik], S[ia + 1, ik]) if 0 < ia < len(dd) - 1 else 0.0
+        o = offs[k[ik]] - 0.5 + do
+        ang = a0 + dd[ia] + da * (dd[1] - dd[0] if len(dd) > 1 else 0.0)
+        n = np.array([math.cos(ang), math.sin(ang)])
+        return np.array([n[0], n[1], -float(n @ (mid + o * np.array([math.cos(a0 + dd[ia]),
+                                                                      math.sin(a0 + dd[ia])])))])
+
+    def _measure_projected(self, ln: Line) -> _Measured | None:
+        """Measure a strip-refined projection candidate and run the per-line tests.
+
+        ``proj_stations`` profiles, each averaged along its share of the line, the edge
+        located on the smoothed gradient (:meth:`_measure_batch`).
+        """
+        p = self.params
+        seg = self._chord(ln, margin=0.0)
+        if seg is None:
+            return None
+        half = 0.5 * float(np.hypot(*(seg[1] - seg[0]))) / p.proj_stations
+        along = tuple(np.linspace(-half, half, max(3, int(half) + 1)))
+        sc = self._px_scale
+        smooth = max(1, round(p.proj_smooth_px * sc)) if p.proj_smooth_px else 0
+        m = self._measure_batch([ln], p.proj_stations, p.proj_measure_search_px * sc, 3,
+                                along, far_step=True, smooth=smooth,
+                                min_gradient=p.proj_edge_min_gradient,
+                                inlier_tol=max(p.proj_inlier_tol_px * sc, p.inlier_tol_px))
+        if m is None:
+            return None
+        out = self._measured_from(m)
+        return out[0] if out else None
 
     def _track_direct(self, refs: NDArray[np.float64], tr: _Track) -> Detection | None:
         """Re-measure the two predicted borders directly (search ``±track_search_px``)."""
