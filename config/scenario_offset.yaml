@@ -13,8 +13,11 @@
 simulator:
   ros__parameters:
     mode: lockstep
+    startup_settle_s: 2.0   # wall-clock pause once the peers are on the graph: every DDS endpoint pair matches (a first message lost to a late match changes the run)
+    camera_latency_s: 0.05   # image -> borders latency modelled in lockstep (detection runs while the loop goes on); = outer_loop feature_latency_s
     physics_rate_hz: 100.0
     control_rate_hz: 50.0
+    clock_rate_hz: 10.0   # /clock: timers (watchdogs >= 0.5 s, diagnostics 1 Hz) see sim time <= 0.1 s late; control runs on stamps
     camera_rate_hz: 7.0
     imu_rate_hz: 100.0
     dvl_rate_hz: 5.0
@@ -74,6 +77,7 @@ outer_loop:
     feature_timeout_s: 1.0
     imu_timeout_s: 0.5
     sync_with_camera: true
+    feature_latency_s: 0.05   # = simulator camera_latency_s: borders used 50 ms after their image, propagated with the gyro
     borders_wait_s: 2.0   # lockstep on a loaded machine: wait longer for announced borders
     rb_k: 0.3
     rb_mu: 1.6666666666666667

@@ -275,6 +275,40 @@ def test_outer_loop_matches_pure_core_on_frame_and_between_frames(ctx):
         rig.close()
 
 
+def test_outer_loop_feature_latency_uses_borders_from_stamp_plus_latency(ctx):
+    """feature_latency_s = 50 ms: borders stamped t0 are not used by the ticks at t0 .. t0 + 40
+    ms (hold: no valid borders yet), and are used at t0 + 60 ms, propagated over 60 ms with the
+    gyro, exactly as the pure core computes it."""
+    rig = _outer_rig(ctx, sync_with_camera=False, feature_latency_s=0.05)
+    try:
+        p_C, eul = POSE
+        R = euler_to_R(*eul)
+        Omega = np.array([0.02, -0.03, 0.05])
+        t0 = 10 * SEC
+        msg = common.polygon_from_borders(common.make_header(t0, "camera"),
+                                          border_points(Pipeline(), p_C, R))
+        rig.pub("/pipeline/borders", msg)
+        rig.settle(0.05)
+        vel = rig.got["/servo/velocity_ref"]
+        for k in range(4):
+            rig.pub("/imu/data", imu(t0 + k * 20_000_000, R, Omega), common.SENSOR_QOS)
+            rig.wait(lambda k=k: len(vel) > k and len(rig.got["/servo/U"]) > k)
+        for m in vel[:3]:
+            assert vec(m.twist.linear).tolist() == [0.0, 0.0, 0.0]  # hold, V_r = 0
+        params = OuterLoopParams()
+        f = features_from_borders(common.borders_from_polygon(msg), R_BO)
+        U, q = propagate_features(f.U, f.q, Omega, 0.06)
+        ref = compute_reference(params, U, q, R.T @ np.array([0.0, 0.0, 1.0]), Omega,
+                                np.zeros(2))
+        assert common.stamp_to_ns(vel[3].header.stamp) == t0 + 60_000_000
+        np.testing.assert_allclose(vec(vel[3].twist.linear), ref.V_r, atol=1e-9)
+        np.testing.assert_allclose(vec(vel[3].twist.angular), ref.Omega_r, atol=1e-9)
+        np.testing.assert_allclose(vec(rig.got["/servo/U"][3].vector), U, atol=1e-12)
+        assert rig.node.mode == "servoing"
+    finally:
+        rig.close()
+
+
 def test_outer_loop_record_csv_holds_what_it_published(ctx, tmp_path):
     """record_csv: written when the node is destroyed, one row per published tick, the values of
     the published messages exactly (the simulator's record merges it by stamp)."""

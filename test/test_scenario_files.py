@@ -113,3 +113,17 @@ def test_sim_loop_rejects_an_unreadable_duration_in_the_scenario(tmp_path):
                           cwd=REPO, capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2
     assert "duration_s" in proc.stderr
+
+
+@pytest.mark.parametrize("scenario", ["pool", "current", "offset"])
+def test_camera_latency_is_the_outer_loops_feature_latency(scenario):
+    """The simulator waits for an image's borders ``camera_latency_s`` after it; the outer loop
+    uses them from ``feature_latency_s`` after it. Equal, so that the detector works while the
+    loop runs on and no tick waits for borders the simulator does not wait for yet."""
+    sc = _load(f"scenario_{scenario}.yaml")
+    L = sc["simulator"]["camera_latency_s"]
+    assert L == sc["outer_loop"]["feature_latency_s"]
+    # at most one control tick short of the camera period: the borders of one image are in
+    # before the next image is rendered
+    assert 0.0 <= L <= 1.0 / sc["simulator"]["camera_rate_hz"] - 1.0 / sc["simulator"][
+        "control_rate_hz"]

@@ -81,8 +81,8 @@ def test_simulator_registers_publishes_and_exits_on_sigint(ros_env, tmp_path, mo
         # sim time advances; IMU and images are stamped on the physics grid
         clocks = [m.clock.sec + 1e-9 * m.clock.nanosec for m in got["clock"]]
         assert clocks == sorted(clocks) and clocks[-1] > clocks[0]
-        for m in got["clock"]:  # clock_rate_hz 50: on the control ticks' 20 ms grid
-            assert m.clock.nanosec % 20_000_000 == 0
+        for m in got["clock"]:  # on the physics grid, at clock_rate_hz (10 Hz in scenario_pool)
+            assert m.clock.nanosec % 100_000_000 == 0
         for m in got["imu"]:
             assert m.header.stamp.nanosec % 10_000_000 == 0
             q = m.orientation
@@ -304,3 +304,72 @@ def test_lockstep_records_the_outer_loop_topics_of_each_tick(ros_env, tmp_path, 
     assert readers == [1, 1, 1, 2]
     assert (rec["U_x"] == n).all() and (rec["q_x"] == n + 1000).all()
     assert (rec["delta1_x"] == n + 2000).all() and (rec["V_r_x"] == -n).all()
+
+
+def test_lockstep_camera_latency_waits_for_borders_only_after_it(ros_env, tmp_path,
+                                                                 monkeypatch):
+    """camera_latency_s = 50 ms: a probe answers each image only once it has seen an IMU sample
+    of the two steps before image + 50 ms (a simulator that waited right after the image would
+    never send it: lockstep timeouts), and no IMU sample stamped at or after image + 50 ms comes
+    before the image's borders were sent."""
+    for k in ("ROS_AUTOMATIC_DISCOVERY_RANGE", "ROS_DOMAIN_ID"):
+        monkeypatch.setenv(k, ros_env[k])
+    import rclpy
+    from geometry_msgs.msg import PolygonStamped, TwistStamped, WrenchStamped
+    from rclpy.executors import SingleThreadedExecutor
+    from sensor_msgs.msg import Image, Imu
+
+    from pipeline_servo.nodes.common import COMMAND_QOS, RELIABLE_SENSOR_QOS, stamp_to_ns
+
+    latency = 50_000_000
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, domain_id=int(ros_env["ROS_DOMAIN_ID"]))
+    node = rclpy.create_node("latency_probe", context=ctx)
+    pub_b = node.create_publisher(PolygonStamped, "/pipeline/borders", COMMAND_QOS)
+    pub_w = node.create_publisher(WrenchStamped, "/control/wrench", COMMAND_QOS)
+    node.create_publisher(TwistStamped, "/servo/velocity_ref", COMMAND_QOS)
+    images: dict[int, object] = {}  # image stamp -> header, until answered
+    answered: list[int] = []
+    early: list[tuple[int, int]] = []  # (IMU stamp, image stamp) sent before the borders
+
+    def on_image(m):
+        images[stamp_to_ns(m.header.stamp)] = m.header
+
+    def on_imu(m):
+        t = stamp_to_ns(m.header.stamp)
+        early.extend((t, s) for s in images if t >= s + latency)
+        # one of the two steps before image + latency is a control tick, whose IMU sample goes
+        # out at once (that of a step without a tick goes out with the next step's)
+        for s in [s for s in images if t >= s + latency - 20_000_000]:
+            pub_b.publish(PolygonStamped(header=images.pop(s)))
+            answered.append(s)
+        if t % 20_000_000 == 0:
+            pub_w.publish(WrenchStamped(header=m.header))
+
+    node.create_subscription(Image, "/camera/image_raw", on_image, RELIABLE_SENSOR_QOS)
+    node.create_subscription(Imu, "/imu/data", on_imu, RELIABLE_SENSOR_QOS)
+    node.create_subscription(Imu, "/imu/data", lambda m: None, RELIABLE_SENSOR_QOS)
+    ex = SingleThreadedExecutor(context=ctx)
+    ex.add_node(node)
+    proc = _start(ros_env, tmp_path, "-p", "mode:=lockstep", "-p", "duration_s:=1.0",
+                  "-p", "wait_for_peers_s:=20.0", "-p", "lockstep_timeout_s:=2.0",
+                  "-p", "camera_latency_s:=0.05")
+    try:
+        deadline = time.monotonic() + 60.0
+        while proc.poll() is None and time.monotonic() < deadline:
+            ex.spin_once(timeout_sec=0.05)
+        out = proc.stdout.read().decode()
+        assert proc.poll() == 0, out
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+        ex.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown(context=ctx)
+    summary = json.loads((tmp_path / "sim.json").read_text())
+    assert summary["ok"] and summary["lockstep_timeouts"] == 0
+    assert summary["images"] == 8  # 7 Hz over [0, 1] s
+    assert early == []
+    # every image answered but the last (its latency reaches past the end of the run)
+    assert len(answered) == 7 and answered == sorted(answered)

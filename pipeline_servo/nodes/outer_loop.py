@@ -15,14 +15,21 @@ with the latest borders stamped ``≤ t``. Between camera frames ``U`` and ``q``
 the gyro (``propagate_features``, rotational part of Eqs. 7–8) and ``δ̄2`` is integrated at the
 tick rate (``step_delta2``, Eq. 15, ``δ̄1`` held over a tick).
 
+Latency (parameter ``feature_latency_s`` = L, default 0): the borders of an image stamped ``s``
+are used from the first tick at ``t ≥ s + L`` on, propagated from ``s`` to ``t`` with the gyro.
+On a vehicle L = 0: borders are used when they arrive, already late by the detector's time. In
+lockstep L models that latency deterministically (the simulator's ``camera_latency_s``, the same
+value): the detector works while the loop runs on instead of holding it.
+
 Sync (parameter ``sync_with_camera``): the camera's ``camera_info`` announces every image. When an
-image stamped ``s ≤ t`` has been announced but its borders have not arrived yet, the tick at ``t``
-waits for them (at most ``borders_wait_s`` of wall time, once per image), so that which image a
-tick uses does not depend on message delivery order: lockstep runs are reproducible. Before a
-tick, the borders and ``camera_info`` messages already received are taken (the event loop takes
-subscriptions one after the other and may have passed them when they arrived): an announcement
-the simulator sent before the tick's IMU sample has reached this process before that sample
-(one sender's samples reach a process's shared-memory port in order), so it is always seen.
+image stamped ``s ≤ t − L`` has been announced but its borders have not arrived yet, the tick
+at ``t`` waits for them (at most ``borders_wait_s`` of wall time, once per image), so that which
+image a tick uses does not depend on message delivery order: lockstep runs are reproducible.
+Before a tick, the borders and ``camera_info`` messages already received are taken (the event
+loop takes subscriptions one after the other and may have passed them when they arrived): an
+announcement the simulator sent before the tick's IMU sample has reached this process before
+that sample (one sender's samples reach a process's shared-memory port in order), so it is always
+seen.
 
 Record (parameter ``record_csv``): every published tick is kept (stamp, ``U``, ``q``, ``δ1``,
 ``V_r``, ``Ω_r``; :data:`tools.run_summary.SERVO_COLUMNS`) and written to the file when the node
@@ -143,6 +150,11 @@ PARAMS: tuple[ParamSpec, ...] = (
               "by camera_info with a stamp ≤ the tick's (reproducible lockstep)", read_only=True),
     ParamSpec("borders_wait_s", 0.1, "longest wall-clock wait for announced borders [s]",
               (0.0, 10.0)),
+    ParamSpec("feature_latency_s", 0.0, "the borders of an image stamped s are used from the "
+              "first tick at s + feature_latency_s on (propagated over it with the gyro); 0 on "
+              "a vehicle (borders are used when they arrive); in lockstep the simulator's "
+              "camera_latency_s, which makes the run reproducible with the detector working "
+              "while the loop runs on [s]", (0.0, 1.0), read_only=True),
     ParamSpec("rb_k", 0.3, "Rives–Borrelly: gain k", (1e-6, 100.0)),
     ParamSpec("rb_mu", 5.0 / 3.0, "Rives–Borrelly: gain μ", (1e-6, 100.0)),
     ParamSpec("rb_beta", 1.0, "Rives–Borrelly: gain β", (0.0, 100.0)),
@@ -267,6 +279,7 @@ class OuterLoopNode(Node):
         self._apply(self._values)
         v = self._values
         self._sync = bool(v["sync_with_camera"])
+        self._latency_ns = round(float(v["feature_latency_s"]) * 1e9)
         self._start_clock_ns: int | None = None
         self._last_imu_ns_clock: int | None = None
         self._mode = MODE_WAITING
@@ -408,9 +421,10 @@ class OuterLoopNode(Node):
         self._tick(imu)
 
     def _missing_borders(self, t_ns: int) -> int | None:
-        """Stamp of the newest announced image ``≤ t`` whose borders have not arrived."""
+        """Newest announced image stamp ``≤ t − feature_latency`` whose borders are missing."""
         last_b = self._borders[-1][0] if self._borders else -1
-        cand = [s for s in self._announced if s <= t_ns and s > last_b and s not in
+        t_use = t_ns - self._latency_ns
+        cand = [s for s in self._announced if s <= t_use and s > last_b and s not in
                 self._given_up]
         return max(cand) if cand else None
 
@@ -469,10 +483,11 @@ class OuterLoopNode(Node):
         self.diag.status(level, mode)
 
     def _take_new_borders(self, t_ns: int) -> tuple[int, BorderArray | None] | None:
-        """Newest borders message with stamp ≤ t not used by a tick yet (else ``None``)."""
+        """Newest unused borders message stamped ``≤ t − feature_latency`` (else ``None``)."""
         newest = None
+        t_use = t_ns - self._latency_ns
         for stamp, pts in self._borders:
-            if stamp <= t_ns and (self._last_seen_stamp is None or stamp > self._last_seen_stamp):
+            if stamp <= t_use and (self._last_seen_stamp is None or stamp > self._last_seen_stamp):
                 newest = (stamp, pts)
         return newest
 

@@ -17,7 +17,11 @@ with ``image_transport: compressed``) and ``/camera/camera_info`` (K, D plumb_bo
 
 Time. Physics step ``k`` is at ``t_k = k·dt`` (integer nanoseconds). ``mode: lockstep`` follows
 the lockstep protocol: after publishing an image stamped ``t_k`` the simulator waits for
-``/pipeline/borders`` stamped ``t_k``; it then publishes the DVL (when due), IMU and ground
+``/pipeline/borders`` stamped ``t_k`` — right away by default, or, with ``camera_latency_s`` =
+L > 0, only before the sensors of the first step at or after ``t_k + L`` go out, so that the
+detector works while the loop runs on (the outer loop then uses those borders from the tick at
+``t_k + L``, its ``feature_latency_s``, and propagates them over the latency with the gyro, as
+on a vehicle whose detector answers late); it then publishes the DVL (when due), IMU and ground
 truth (the IMU sample of a step without control tick is published just before the next step's
 messages, so that the controllers take both in one wake-up: same sample, same stamp); at a
 control tick (``control_rate_hz``) it waits for ``/control/wrench`` stamped
@@ -54,6 +58,7 @@ import math
 import signal
 import sys
 import time
+from collections import deque
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -141,6 +146,11 @@ PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec("dvl_lead_s", 0.0, "lockstep: wall-clock pause between a DVL sample and the "
               "IMU sample of the same step [s]; 0: not needed, the inner loop takes every DVL "
               "sample received before it computes a tick", (0.0, 0.1), read_only=True),
+    ParamSpec("camera_latency_s", 0.0, "lockstep: the simulation waits for the borders of an "
+              "image stamped s before the sensors of the first step at s + camera_latency_s, "
+              "not before those of step s: detection runs while the loop goes on, as on a "
+              "vehicle (set the outer loop's feature_latency_s to the same value) [s]",
+              (0.0, 1.0), read_only=True),
     ParamSpec("clock_rate_hz", 50.0, "/clock rate [Hz] on the physics grid (default: the "
               "control rate; the nodes' timers and watchdogs advance with it; ≥ "
               "physics_rate_hz = every step)", (0.1, 5000.0), read_only=True),
@@ -397,6 +407,8 @@ class SimulatorNode(Node):
                        "publish_cpu_s": 0.0, "record_s": 0.0}
         self._imu_wall: dict[int, float] = {}  # IMU stamp → wall time of its publication
         self._imu_held: bytes | None = None  # lockstep: IMU sample of a step without a tick
+        self.camera_latency_ns = round(float(self.v["camera_latency_s"]) * NS_PER_S)
+        self._borders_due: deque[tuple[int, int]] = deque()  # (wait at, image stamp) [ns]
         self._lat = {"s": 0.0, "n": 0}  # IMU → wrench wall time, ticks
         self.wall_start: float | None = None
         self.cpu_start = self.cpu_end = 0.0
@@ -699,7 +711,11 @@ class SimulatorNode(Node):
             if cam.due(t_ns):
                 self._publish_camera(t_ns)
                 if self.lockstep:
-                    self._wait(pump, "borders", t_ns)
+                    self._borders_due.append((t_ns + self.camera_latency_ns, t_ns))
+            # lockstep: the borders of every image whose latency has elapsed are in before the
+            # sensors of this step go out (camera_latency_s = 0: those of this step's image)
+            while self._borders_due and self._borders_due[0][0] <= t_ns:
+                self._wait(pump, "borders", self._borders_due.popleft()[1])
             t0, c0 = time.monotonic(), time.thread_time()
             tick = ctrl.due(t_ns)
             self._publish_sensors(t_ns, imu.due(t_ns), dvl.due(t_ns), gt.due(t_ns),
