@@ -65,6 +65,7 @@ inner_loop:
     dvl_timeout_s: 1.0            # no DVL this long -> hold without velocity feedback [s]
     imu_timeout_s: 0.5            # no IMU this long -> zero wrench [s]
     imu_match_timeout_s: 0.2      # a reference waits this long for its IMU sample (wall) [s]
+    trigger: reference            # tick on references (reference) or on the IMU grid with the previous tick's references (imu)
     max_dt_s: 0.1                 # largest integrator step [s]
     frame_id: base_link
     sensor_qos: best_effort       # /imu/data, /dvl/twist: best_effort | reliable

@@ -615,6 +615,92 @@ def test_inner_loop_matches_pure_core_with_integrals(ctx):
         rig.close()
 
 
+def test_inner_loop_trigger_imu_uses_the_previous_ticks_reference(ctx):
+    """trigger imu: a tick on each IMU sample of the 50 Hz grid with the references of the
+    previous tick — none before the first (hold wrench), waited for when they are late — and the
+    wrench stamped with the IMU sample, against the pure core."""
+    from pipeline_servo.control.inner_loop import InnerLoopState
+    from pipeline_servo.control.outer_loop import Reference
+
+    gains = {"K_iV": [14.5, 41.8, 48.0], "K_iOmega": [9.7, 12.5, 7.0]}
+    rig = _inner_rig(ctx, trigger="imu", imu_match_timeout_s=5.0, **gains)
+    try:
+        ctrl = _pure_inner(**gains)
+        out = rig.got["/control/wrench"]
+        t0 = 50 * SEC
+        V = np.array([0.3, -0.02, 0.01])
+        R = euler_to_R(0.05, -0.1, 0.3)
+        W = np.array([0.01, -0.02, 0.03])
+        g_b = R.T @ np.array([0.0, 0.0, 1.0])
+        refs = [Reference(V_r=np.array([0.5, 0.01 * k, 0.0]), Omega_r=np.array([0.0, 0.0, 0.02]),
+                          dV_r=np.array([0.01, 0.0, 0.0]), dOmega_r=np.zeros(3))
+                for k in range(2)]
+        rig.pub("/dvl/twist", dvl(t0, V), common.SENSOR_QOS)
+        rig.settle(0.03)
+        rig.pub("/imu/data", imu(t0, R, W), common.SENSOR_QOS)  # first tick: no reference
+        rig.wait(lambda: len(out) >= 1)
+        hold, _ = ctrl.step(Reference.zero(), V, W, g_b, 0.0, InnerLoopState())
+        assert common.stamp_to_ns(out[0].header.stamp) == t0
+        np.testing.assert_allclose(vec(out[0].wrench.force), hold.F_c, rtol=1e-12, atol=1e-9)
+        send_ref(rig, t0, *(refs[0].V_r, refs[0].Omega_r, refs[0].dV_r, refs[0].dOmega_r))
+        rig.settle(0.03)
+        assert len(out) == 1  # a reference alone computes nothing
+        rig.pub("/imu/data", imu(t0 + 10_000_000, R, W), common.SENSOR_QOS)  # between ticks
+        rig.pub("/imu/data", imu(t0 + 20_000_000, R, W), common.SENSOR_QOS)
+        rig.wait(lambda: len(out) >= 2)
+        w1, state = ctrl.step(refs[0], V, W, g_b, 0.0, InnerLoopState())
+        assert common.stamp_to_ns(out[1].header.stamp) == t0 + 20_000_000
+        np.testing.assert_allclose(vec(out[1].wrench.force), w1.F_c, rtol=1e-12, atol=1e-9)
+        # the next tick comes before the references of t0 + 20 ms: it waits for them
+        rig.pub("/imu/data", imu(t0 + 40_000_000, R, W), common.SENSOR_QOS)
+        rig.settle(0.2)
+        assert len(out) == 2
+        send_ref(rig, t0 + 20_000_000,
+                 *(refs[1].V_r, refs[1].Omega_r, refs[1].dV_r, refs[1].dOmega_r))
+        rig.wait(lambda: len(out) >= 3)
+        w2, state = ctrl.step(refs[1], V, W, g_b, 0.02, state)
+        assert common.stamp_to_ns(out[2].header.stamp) == t0 + 40_000_000
+        np.testing.assert_allclose(vec(out[2].wrench.force), w2.F_c, rtol=1e-12, atol=1e-9)
+        np.testing.assert_allclose(vec(out[2].wrench.torque)[1:], w2.Gamma_c[1:], rtol=1e-12,
+                                   atol=1e-9)
+        np.testing.assert_allclose(rig.node.state.z_V, state.z_V, rtol=1e-12)
+        assert rig.node.counters["reference_match_timeouts"] == 0
+        assert rig.node.counters["ticks_without_reference"] == 1
+    finally:
+        rig.close()
+
+
+def test_inner_loop_trigger_imu_late_reference_times_out_to_the_newest(ctx):
+    """trigger imu: when the previous tick's references never come, the tick is served after
+    imu_match_timeout_s with the newest references kept, and counted."""
+    from pipeline_servo.control.inner_loop import InnerLoopState
+    from pipeline_servo.control.outer_loop import Reference
+
+    rig = _inner_rig(ctx, trigger="imu", imu_match_timeout_s=0.1)
+    try:
+        ctrl = _pure_inner()
+        out = rig.got["/control/wrench"]
+        t0 = 60 * SEC
+        V, R, W = np.array([0.2, 0.0, 0.0]), np.eye(3), np.zeros(3)
+        ref = Reference(V_r=np.array([0.4, 0.0, 0.0]), Omega_r=np.zeros(3), dV_r=np.zeros(3),
+                        dOmega_r=np.zeros(3))
+        rig.pub("/dvl/twist", dvl(t0, V), common.SENSOR_QOS)
+        send_ref(rig, t0 - 40_000_000, ref.V_r, ref.Omega_r, ref.dV_r, ref.dOmega_r)
+        rig.settle(0.03)
+        rig.pub("/imu/data", imu(t0 - 20_000_000, R, W), common.SENSOR_QOS)  # first tick
+        rig.wait(lambda: len(out) >= 1)
+        rig.pub("/imu/data", imu(t0, R, W), common.SENSOR_QOS)  # needs t0 - 20 ms: never sent
+        rig.settle(0.05)
+        assert len(out) == 1
+        rig.wait(lambda: len(out) >= 2, timeout=3.0)
+        w, _ = ctrl.step(ref, V, W, np.array([0.0, 0.0, 1.0]), 0.0, InnerLoopState())
+        assert common.stamp_to_ns(out[1].header.stamp) == t0
+        np.testing.assert_allclose(vec(out[1].wrench.force), w.F_c, rtol=1e-12, atol=1e-9)
+        assert rig.node.counters["reference_match_timeouts"] == 1
+    finally:
+        rig.close()
+
+
 def test_inner_loop_reference_waits_for_its_imu_sample(ctx):
     from pipeline_servo.control.inner_loop import InnerLoopState
     from pipeline_servo.control.outer_loop import Reference

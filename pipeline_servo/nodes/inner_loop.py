@@ -21,6 +21,17 @@ tick uses it even when the event loop had already passed the DVL subscription wh
 The integral states of Eq. (24) are advanced by the stamp difference to the previous reference
 (clipped to ``max_dt_s``).
 
+``trigger: imu`` instead ticks on the IMU samples of the ``rate_hz`` grid (the outer loop's, see
+``TickGrid``) with the references of the *previous* tick, one period old: the two loops run side
+by side, as on a vehicle where they tick at the same rate unsynchronised, and the wrench of a
+tick no longer waits for the outer loop's answer to the same IMU sample (in lockstep the chain
+IMU → wrench loses a hop). The references of the previous tick are taken before the tick (sent
+before the tick's IMU sample was published, they have reached this process); when they have
+not come they are waited for (at most ``imu_match_timeout_s`` of wall time, then the newest
+references kept are used and counted). The first tick has none: the hold wrench (zero
+reference velocities with the DVL velocity, integrators frozen). The wrench is stamped with the
+IMU sample.
+
 Model and gains: the controller's own :class:`~pipeline_servo.model.VehicleModel` (parameters
 ``mass``, ``r_G``, ``J``, ``M_A11``, ``M_A12``, damping diagonals, ``buoyancy_ratio``; Table 1 by
 default) and ``K_V``, ``K_Omega``, ``K_iV``, ``K_iOmega``; ``roll_actuated: false`` forces
@@ -64,6 +75,7 @@ from pipeline_servo.nodes.common import (
     Lazy,
     MessageError,
     ParamSpec,
+    TickGrid,
     accel_from_msg,
     declare_parameters,
     dvl_from_msg,
@@ -85,6 +97,9 @@ MODE_NO_IMU = "zero_wrench_no_imu"
 MODE_WAITING = "waiting_for_reference"
 
 _M = VehicleModel.table1().as_params()
+
+REFS_KEPT = 8
+"""Trigger ``imu``: paired references kept by stamp (the newest ones)."""
 
 TIME_JUMP_BACK_NS = 1_000_000_000
 """Input stamps going back by more than this (1 s) mean a clock reset (sim restart, bag loop):
@@ -130,8 +145,13 @@ PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec("Gamma_max", [0.0, 68.6, 78.4], "torque saturation |Γ_c,i| ≤ Γ_max,i [N·m] "
               "(Girona 500: no roll, 2×98 N at ±0.35 m pitch, at ±0.4 m yaw)", (0.0, 1e5),
               length=3),
-    ParamSpec("rate_hz", 50.0, "nominal control rate (watchdog hold wrench rate) [Hz]",
-              (1.0, 1000.0), read_only=True),
+    ParamSpec("rate_hz", 50.0, "control rate (watchdog hold wrench rate; trigger imu: the tick "
+              "grid, the outer loop's rate_hz) [Hz]", (1.0, 1000.0), read_only=True),
+    ParamSpec("trigger", "reference", "reference: a tick when the references of a stamp are in, "
+              "with the IMU sample of that stamp; imu: a tick on each IMU sample of the rate_hz "
+              "grid, with the references of the previous tick (one period old, as two loops "
+              "running side by side on a vehicle; the wrench then does not wait for the outer "
+              "loop)", read_only=True, choices=("reference", "imu")),
     ParamSpec("ref_timeout_s", 0.5, "no reference for this long → hold wrench [s]",
               (0.01, 60.0)),
     ParamSpec("dvl_timeout_s", 1.0, "no DVL for this long → hold (no velocity feedback) [s]",
@@ -212,6 +232,7 @@ class InnerLoopNode(Node):
         self._imu_clock_ns: int | None = None
         self._ref_clock_ns: int | None = None
         self._start_clock_ns: int | None = None
+        self._on_imu_grid = v["trigger"] == "imu"
         self._reset_state()
         self._mode = MODE_WAITING
         self.last_wrench: Wrench | None = None
@@ -226,10 +247,10 @@ class InnerLoopNode(Node):
         self.create_subscription(Imu, "/imu/data", self._on_imu, qos, raw=True)
         self._dvl_sub = self.create_subscription(TwistWithCovarianceStamped, "/dvl/twist",
                                                  self._on_dvl, qos)
-        self.create_subscription(TwistStamped, "/servo/velocity_ref", self._on_vel, COMMAND_QOS,
-                                 raw=True)
-        self.create_subscription(AccelStamped, "/servo/accel_ref", self._on_acc, COMMAND_QOS,
-                                 raw=True)
+        self._vel_sub = self.create_subscription(TwistStamped, "/servo/velocity_ref",
+                                                 self._on_vel, COMMAND_QOS, raw=True)
+        self._acc_sub = self.create_subscription(AccelStamped, "/servo/accel_ref", self._on_acc,
+                                                 COMMAND_QOS, raw=True)
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         # wall-clock timer of the IMU wait: running only while a reference waits
         self._wait_timer = self.create_timer(0.02, self._on_wait_timer, clock=self._steady)
@@ -248,8 +269,15 @@ class InnerLoopNode(Node):
         self._acc: dict[int, AccelStamped | bytes] = {}
         self._imu: deque[ImuSample] = deque(maxlen=256)
         self._dvl: tuple[int, np.ndarray] | None = None
-        self._last_ref_stamp: int | None = None
+        self._last_ref_stamp: int | None = None  # stamp of the last computed tick
         self._pending: list[tuple[int, Reference, int]] = []  # (stamp, ref, wall since)
+        # trigger imu: the tick grid, paired references by stamp, the previous tick's stamp and
+        # a tick waiting for its reference (tick stamp, reference stamp needed, wall since)
+        self._grid = TickGrid(self._values["rate_hz"]) if self._on_imu_grid else None
+        self._refs: dict[int, Reference] = {}
+        self._last_pair_stamp: int | None = None
+        self._prev_tick: int | None = None
+        self._tick_pending: tuple[int, int, int] | None = None
 
     def _time_jump(self, what: str, back_ns: int) -> None:
         self.counters.inc("time_jumps_back")
@@ -282,6 +310,10 @@ class InnerLoopNode(Node):
             self._time_jump("IMU", self._imu[-1].stamp_ns - s.stamp_ns)
         self._imu.append(s)
         self._imu_clock_ns = self._now_ns()
+        if self._grid is not None:
+            if self._grid.due(s.stamp_ns):
+                self._imu_tick(s.stamp_ns)
+            return
         if self._pending:
             ready = [p for p in self._pending if p[0] <= s.stamp_ns]
             self._pending = [p for p in self._pending if p[0] > s.stamp_ns]
@@ -335,22 +367,67 @@ class InnerLoopNode(Node):
             self.counters.inc("invalid_references")
             self.get_logger().warning(f"reference ignored: {e}", throttle_duration_sec=5.0)
             return
-        if self._last_ref_stamp is not None and stamp <= self._last_ref_stamp:
-            if stamp >= self._last_ref_stamp - TIME_JUMP_BACK_NS:
+        last = self._last_pair_stamp if self._grid is not None else self._last_ref_stamp
+        if last is not None and stamp <= last:
+            if stamp >= last - TIME_JUMP_BACK_NS:
                 self.counters.inc("out_of_order_references")
                 return
-            self._time_jump("reference", self._last_ref_stamp - stamp)
+            self._time_jump("reference", last - stamp)
         self._ref_clock_ns = self._now_ns()
         ref = Reference(V_r=V_r, Omega_r=Omega_r, dV_r=dV_r, dOmega_r=dOmega_r)
+        if self._grid is not None:
+            self._last_pair_stamp = stamp
+            self._refs[stamp] = ref
+            for old in sorted(self._refs)[:-REFS_KEPT]:
+                del self._refs[old]
+            tp = self._tick_pending
+            if tp is not None and stamp >= tp[1]:
+                self._tick_pending = None
+                self._compute(tp[0], ref)
+            return
         if not self._imu or self._imu[-1].stamp_ns < stamp:
             self._pending.append((stamp, ref, self._steady.now().nanoseconds))
             self._wait_timer.reset()
             return
         self._compute(stamp, ref)
 
+    def _imu_tick(self, t: int) -> None:
+        """Trigger ``imu``: the tick at IMU stamp ``t`` with the previous tick's references."""
+        # references already received first (the event loop may have passed their
+        # subscriptions; the outer loop sent them before this IMU sample was published)
+        take_waiting(self._vel_sub)
+        take_waiting(self._acc_sub)
+        if self._tick_pending is not None:  # a newer tick while one waits: serve it now
+            self._serve_late_tick()
+        prev, self._prev_tick = self._prev_tick, t
+        if prev is None:  # no tick before: no reference of it
+            self._compute(t, None)
+        elif prev in self._refs:
+            self._compute(t, self._refs[prev])
+        else:
+            self._tick_pending = (t, prev, self._steady.now().nanoseconds)
+            self._wait_timer.reset()
+
+    def _serve_late_tick(self) -> None:
+        """A tick whose references did not come: the newest references kept, else a hold."""
+        assert self._tick_pending is not None
+        t, need, _ = self._tick_pending
+        self._tick_pending = None
+        self.counters.inc("reference_match_timeouts")
+        self.get_logger().warning(
+            f"no references stamped {need * 1e-9:.3f} s for the tick at {t * 1e-9:.3f} s: "
+            "using the newest ones", throttle_duration_sec=5.0)
+        newest = max((s for s in self._refs if s < t), default=None)
+        self._compute(t, None if newest is None else self._refs[newest])
+
     def _on_wait_timer(self) -> None:
+        if self._tick_pending is not None:
+            waited = self._steady.now().nanoseconds - self._tick_pending[2]
+            if waited >= self._values["imu_match_timeout_s"] * 1e9:
+                self._serve_late_tick()
         if not self._pending:
-            self._wait_timer.cancel()
+            if self._tick_pending is None:
+                self._wait_timer.cancel()
             return
         now = self._steady.now().nanoseconds
         limit = self._values["imu_match_timeout_s"] * 1e9
@@ -368,10 +445,10 @@ class InnerLoopNode(Node):
     # ------------------------------------------------------------------ the control step
     def _imu_for(self, stamp: int) -> ImuSample | None:
         best = None
-        for s in self._imu:
+        for s in reversed(self._imu):  # in stamp order: the match is near the end
             if s.stamp_ns == stamp:
                 return s
-            if s.stamp_ns <= stamp:
+            if best is None and s.stamp_ns <= stamp:
                 best = s
         if best is None and self._imu:
             best = self._imu[-1]
@@ -397,13 +474,23 @@ class InnerLoopNode(Node):
             return False
         return (stamp - self._dvl[0]) * 1e-9 <= self._values["dvl_timeout_s"]
 
-    def _compute(self, stamp: int, ref: Reference) -> None:
+    def _compute(self, stamp: int, ref: Reference | None) -> None:
+        """The wrench of the tick ``stamp``.
+
+        ``ref=None`` (trigger ``imu``, no reference of a previous tick yet): the hold wrench,
+        integrators frozen.
+        """
         # every DVL sample already received first (module docstring, *Timing*)
         take_waiting(self._dvl_sub)
         imu = self._imu_for(stamp)
         if imu is None:
             self.counters.inc("no_imu")
             self._publish(stamp, Wrench(F_c=np.zeros(3), Gamma_c=np.zeros(3)))
+            return
+        if ref is None:
+            self.counters.inc("ticks_without_reference")
+            V = self._dvl[1] if self._dvl is not None and self._dvl_fresh(stamp) else np.zeros(3)
+            self._publish(stamp, self._step(Reference.zero(), V, imu, 0.0)[0])
             return
         dt = 0.0 if self._last_ref_stamp is None else \
             min(max(0.0, (stamp - self._last_ref_stamp) * 1e-9), self._values["max_dt_s"])
