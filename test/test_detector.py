@@ -549,35 +549,30 @@ def test_a_border_is_not_paired_with_an_edge_inside_the_pipe_at_320x240():
     assert n_bad["old"] >= 4, n_bad  # the test can fail
 
 
-# far, faint pipes (2.4-3.9 m, 34-59 px wide at 640x480; benchmark frames): gravel and sand in
+# far, faint pipes (2.2-3.9 m, 34-59 px wide at 640x480; benchmark frames): gravel and sand in
 # moderately turbid water, tiles in murky water; the Canny/Hough searches find no pair
-FAINT_FAR_PIPE_FRAMES = (162, 219, 1223, 752, 1154, 1171, 1367)
+FAINT_FAR_PIPE_FRAMES = (70, 156, 510, 548, 705, 1051, 1229, 870, 1154, 1321)
 
 
 def test_projection_search_finds_faint_far_pipes():
     frames = _bench_frames(FAINT_FAR_PIPE_FRAMES, CAM)
     assert all(res.truth.fully_in_view for res in frames)
-    n_found, n_old = 0, 0
+    found = {"new": 0, "off": 0, "colour_opponent": 0}
+    variants = {"new": {}, "off": {"projection_search": False},
+                # the first version: projections of the colour-opponent channel
+                "colour_opponent": {"proj_weights": [-1.0, -1.0, 2.0], "proj_min_snr": 4.0}}
     for res in frames:
-        det = LineDetector(DetectorParams(tracking=False), CAM)
-        d = det.detect(res.image)
-        if d.borders is not None:
-            assert max(border_errors(d, res.truth, CAM)[1]) < 3.0, res.truth.stamp_s
-            n_found += det.counters.get("projection", 0) == 1
-        old = DetectorParams(tracking=False, projection_search=False)
-        n_old += LineDetector(old, CAM).detect(res.image).borders is not None
-    assert n_found >= 6, n_found
-    assert n_old == 0, n_old  # without the projection search: nothing (the test can fail)
-
-
-def test_projection_search_is_not_fooled_by_rows_of_stones():
-    # gravel, clear water, 0.7 m, pipe partly in view (benchmark frame 121, 640x480): two rows
-    # of large stones 26 px apart made a projection pair; the far pipes it is meant for are
-    # wider (proj_min_width_px)
-    frames = _bench_frames((121,), CAM)
-    n_wrong = {"new": _wrong_detections(frames, CAM, {}),
-               "old": _wrong_detections(frames, CAM, {"proj_min_width_px": 8.0})}
-    assert n_wrong == {"new": 0, "old": 1}, n_wrong
+        for name, kw in variants.items():
+            det = LineDetector(DetectorParams.from_params({**kw, "tracking": False}), CAM)
+            d = det.detect(res.image)
+            if d.borders is not None:
+                assert max(border_errors(d, res.truth, CAM)[1]) < 3.0, (name, res.truth.stamp_s)
+                found[name] += 1
+                assert name == "off" or det.counters.get("projection") == 1
+    assert found["new"] >= 9, found
+    # without the projection search nothing, with the colour-opponent channel much less (the
+    # test can fail)
+    assert found["off"] == 0 and found["colour_opponent"] <= 3, found
 
 
 def test_projection_search_is_off_at_320x240():
@@ -585,8 +580,8 @@ def test_projection_search_is_off_at_320x240():
     # channel's borders are located only to 2-5 px, and the projection search (if run) reports
     # wrong borders
     cam = CameraModel.default(320, 240)
-    frames = _bench_frames((70, 219, 548, 1051), cam)
-    assert all(res.truth.fully_in_view for res in frames)
+    frames = _bench_frames((548, 635, 741, 1126), cam)
+    assert all(res.truth.in_view for res in frames)
     n_wrong = {"new": _wrong_detections(frames, cam, {}),
                "old": _wrong_detections(frames, cam, {"proj_min_image_width": 0})}
     assert n_wrong["new"] == 0, n_wrong

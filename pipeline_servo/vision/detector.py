@@ -73,10 +73,10 @@ keeps Canny + ``cv2.HoughLines`` at its heart and adds what makes it reliable:
    gives no Canny edge chain (the floor's stones break it), and even its true borders fail
    the per-line tests (edge points of 5-sample profiles scatter over the stones). Instead:
    projections ``P(φ, ρ)`` (mean along the line; :meth:`LineDetector._radon`) of the
-   colour-opponent channel on the pyramid level about ``proj_width_px`` wide, every
+   ``proj_weights`` channel (minus blue) on the pyramid level about ``proj_width_px`` wide, every
    ``proj_angle_step_deg``; a step filter along ``ρ``; pairs of opposite-sign steps of
-   ``proj_min_snr`` robust spreads, ``proj_min_width_px``–``proj_max_width_px`` apart, with
-   no step inside as strong as the weaker border (:meth:`LineDetector._projection_pairs`).
+   ``proj_min_snr`` robust spreads, ``min_width_px``–``max_width_px`` apart, with no step
+   inside as strong as the weaker border (:meth:`LineDetector._projection_pairs`).
    The ``proj_max_candidates`` best are refined border by border on strip projections at
    full resolution (fine angle and offset, :meth:`LineDetector._strip_refine`), measured
    with ``proj_stations`` long-averaged profiles and the per-line tests, and paired with
@@ -308,12 +308,19 @@ class DetectorParams:
     projection_search: bool = _p(
         True, None, None, "colour images: when the Canny/Hough searches (grey, then colour) "
         "find no pair, search pairs of opposite steps in projections (Radon-like sums along "
-        "lines) of the colour-opponent channel on a coarse pyramid level: a faint, thin pipe "
+        "lines) of the proj_weights channel on a coarse pyramid level: a faint, thin pipe "
         "on a textured floor in turbid water gives no Canny edge chain")
+    proj_weights: tuple[float, float, float] = _p(
+        (-1.0, 0.0, 0.0), -4.0, 4.0, "channel of the projection search, w_B B + w_G G + w_R R "
+        "(as colour_weights; its tests use colour_polarity): default minus blue, in which a "
+        "brown pipe on grey gravel under blue-green water light differs most and which, "
+        "unlike the colour-opponent channel, keeps JPEG's full-resolution luma detail (benchmark "
+        "at 640×480: 18 more correct than without the projection search, the colour-opponent "
+        "channel 11; neither more wrong)")
     proj_min_image_width: int = _p(
         480, 0, 8192, "the projection search runs on images at least this wide [px]: at "
-        "320×240 the colour channel's borders (JPEG's chroma at half that resolution) were "
-        "located only to 2–5 px, and it gave more wrong than correct detections there")
+        "320×240 its borders were located only to 2–5 px often, and it added wrong "
+        "detections there (benchmark, seed 1: 23 more correct, 4 more wrong)")
     proj_width_px: int = _p(
         160, 40, 1280, "the projections are taken on the first pyramid level at most 1.5 "
         "times this wide [px]")
@@ -327,16 +334,8 @@ class DetectorParams:
     proj_step_px: int = _p(
         2, 1, 10, "half-width of the step filter on a projection profile [px of the level]")
     proj_min_snr: float = _p(
-        4.0, 0.0, 100.0, "min step of a candidate pair's weaker border in its projection "
+        6.0, 0.0, 100.0, "min step of a candidate pair's weaker border in its projection "
         "profile over the robust spread (1.48 MAD) of the steps of all projections")
-    proj_min_width_px: float = _p(
-        28.0, 1.0, 2000.0, "min apparent width of a pipe found by the projection search [px, "
-        "scaled]: the 0.2 m pipe is about 31 px wide at 4 m, the benchmark's largest height; "
-        "narrower projection pairs on gravel were rows of stones")
-    proj_max_width_px: float = _p(
-        64.0, 2.0, 4000.0, "max apparent width of a pipe found by the projection search [px, "
-        "scaled]: it is meant for thin, far pipes (the Canny/Hough search finds close ones); "
-        "the strip refinement of a wide pipe's border can lock onto its shading")
     proj_max_candidates: int = _p(3, 1, 20, "candidate pairs of the projection search refined")
     proj_refine_angle_deg: float = _p(
         0.25, 0.05, 2.0, "strip refinement of each candidate border: projections of a strip "
@@ -594,7 +593,7 @@ class LineDetector:
                     self._count("colour")
             if (det.borders is None and p.projection_search and colour is not None
                     and self.camera.width >= p.proj_min_image_width):
-                self._use(self._use_colour(colour), "colour")
+                self._use(self._use_colour(colour, p.proj_weights), "colour")
                 det_p = self._detect_projection()
                 if det_p is not None:
                     det, channel = det_p, "colour"
@@ -616,9 +615,13 @@ class LineDetector:
         return det
 
     # ------------------------------------------------------------------ input
-    def _use_colour(self, colour: NDArray[np.uint8]) -> NDArray[np.uint8]:
-        """The colour-opponent channel ``w_B B + w_G G + w_R R + 128`` (uint8, saturated)."""
-        w = self.params.colour_weights
+    def _use_colour(self, colour: NDArray[np.uint8],
+                    weights: tuple[float, float, float] | None = None) -> NDArray[np.uint8]:
+        """The channel ``w_B B + w_G G + w_R R`` shifted to mean 128 (uint8, saturated).
+
+        ``weights`` default to ``colour_weights`` (the colour-opponent channel).
+        """
+        w = self.params.colour_weights if weights is None else weights
         mean = cv2.mean(colour)
         off = 128.0 - sum(w[i] * mean[i] for i in range(3))  # image mean → 128 (no clipping)
         m = np.array([[w[0], w[1], w[2], off]], dtype=np.float32)
@@ -1558,8 +1561,7 @@ class LineDetector:
         sigma = 1.4826 * float(np.median(A[okj])) + 1e-6
         thr = p.proj_min_snr * sigma
         scale = self.camera.width / W
-        w_lo = max(p.min_width_px, p.proj_min_width_px * self._px_scale) / scale
-        w_hi = min(p.max_width_px, p.proj_max_width_px * self._px_scale) / scale
+        w_lo, w_hi = p.min_width_px / scale, min(p.max_width_px / scale, float(min(H, W)))
         rho = j - 0.5 - (n - 1) / 2.0
         ext = np.zeros_like(okj)
         ext[:, 1:-1] = (A[:, 1:-1] >= thr) & (A[:, 1:-1] >= A[:, :-2]) & (A[:, 1:-1] > A[:, 2:])
