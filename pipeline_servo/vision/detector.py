@@ -1524,13 +1524,13 @@ class LineDetector:
         phis, mats, counts = _radon_geometry(H, W, p.proj_angle_step_deg, b,
                                              p.proj_min_line_fraction)
         D = counts.shape[1]
-        P = np.full(counts.shape, np.nan)
+        sums = np.empty(counts.shape, np.float32)
         for i in range(len(phis)):
             r = cv2.warpAffine(f, mats[i], (D, D), flags=cv2.INTER_LINEAR,
                                borderMode=cv2.BORDER_CONSTANT, borderValue=0)
-            s = cv2.reduce(r, 0, cv2.REDUCE_SUM, dtype=cv2.CV_32F)[0]
-            ok = counts[i] > 0
-            P[i, ok] = s[ok] / counts[i, ok]
+            cv2.reduce(r, 0, cv2.REDUCE_SUM, dst=sums[i:i + 1], dtype=cv2.CV_32F)
+        ok = counts > 0
+        P = np.where(ok, sums / np.where(ok, counts, 1.0), np.nan)
         return phis, P, level, (H, W)
 
     def _projection_pairs(
