@@ -17,6 +17,11 @@ Usage: ./sim_loop.sh [options]
                          90 when the file has none)
   --controller NAME      proposed (default) | rives_borrelly
   --mode MODE            lockstep (default) | realtime
+  --timing T             scenario (default): the scenario file's loop timing (50 ms camera
+                         latency, the inner loop on the IMU grid with the previous tick's
+                         references); synchronous: no camera latency, the inner loop on the
+                         references of the same tick (camera_latency_s, feature_latency_s 0,
+                         trigger reference)
   --seed N               random seed of sensors and rendering (default 1)
   --out DIR              output directory (default runs/<scenario>-<date>)
   --domain N             ROS_DOMAIN_ID (default: derived from this script's pid)
@@ -35,6 +40,7 @@ scenario=pool
 duration=""
 controller=proposed
 mode=lockstep
+timing=scenario
 seed=1
 out=""
 domain=""
@@ -47,6 +53,7 @@ while [ "$#" -gt 0 ]; do
     --duration) need_arg "$@"; duration="$2"; shift 2 ;;
     --controller) need_arg "$@"; controller="$2"; shift 2 ;;
     --mode) need_arg "$@"; mode="$2"; shift 2 ;;
+    --timing) need_arg "$@"; timing="$2"; shift 2 ;;
     --seed) need_arg "$@"; seed="$2"; shift 2 ;;
     --out) need_arg "$@"; out="$2"; shift 2 ;;
     --domain) need_arg "$@"; domain="$2"; shift 2 ;;
@@ -60,6 +67,15 @@ case "$controller" in proposed|rives_borrelly) ;; *)
   echo "sim_loop.sh: --controller must be proposed or rives_borrelly" >&2; exit 2 ;; esac
 case "$mode" in lockstep|realtime) ;; *)
   echo "sim_loop.sh: --mode must be lockstep or realtime" >&2; exit 2 ;; esac
+case "$timing" in scenario|synchronous) ;; *)
+  echo "sim_loop.sh: --timing must be scenario or synchronous" >&2; exit 2 ;; esac
+# --timing synchronous: command-line values after the params file override it
+sync_sim=() sync_outer=() sync_inner=()
+if [ "$timing" = synchronous ]; then
+  sync_sim=(-p camera_latency_s:=0.0)
+  sync_outer=(-p feature_latency_s:=0.0)
+  sync_inner=(-p trigger:=reference)
+fi
 [[ "$seed" =~ ^[0-9]+$ ]] || { echo "sim_loop.sh: --seed must be a non-negative integer" >&2; exit 2; }
 [ -z "$duration" ] || [[ "$duration" =~ ^[0-9]+([.][0-9]+)?$ ]] || {
   echo "sim_loop.sh: --duration must be a positive number of seconds" >&2; exit 2; }
@@ -131,21 +147,22 @@ on_exit() { stop_all; }
 trap on_exit EXIT
 trap 'echo "sim_loop.sh: interrupted" >&2; stop_all; exit 130' INT TERM
 
-echo "sim_loop.sh: scenario=$scenario_name controller=$controller mode=$mode seed=$seed" \
+echo "sim_loop.sh: scenario=$scenario_name controller=$controller mode=$mode timing=$timing seed=$seed" \
      "duration=${duration}s domain=$ROS_DOMAIN_ID out=$out"
 start_wall=$(date +%s.%N)
 common=(--ros-args --params-file "$params" -p use_sim_time:=true)
 simulator --ros-args --params-file "$params" -p use_sim_time:=true \
   -p "mode:=$mode" -p "seed:=$seed" -p "duration_s:=$duration_f" \
   -p "record_csv:=$out/run.csv" -p "summary_json:=$out/simulator.json" \
-  -p record_servo_topics:=false \
+  -p record_servo_topics:=false "${sync_sim[@]}" \
   >"$out/logs/simulator.log" 2>&1 &
 pids[simulator]=$!
 line_detector "${common[@]}" >"$out/logs/line_detector.log" 2>&1 &
 pids[line_detector]=$!
-outer_loop "${common[@]}" -p "controller:=$controller" -p "record_csv:=$out/outer_loop.csv" >"$out/logs/outer_loop.log" 2>&1 &
+outer_loop "${common[@]}" -p "controller:=$controller" -p "record_csv:=$out/outer_loop.csv" \
+  "${sync_outer[@]}" >"$out/logs/outer_loop.log" 2>&1 &
 pids[outer_loop]=$!
-inner_loop "${common[@]}" >"$out/logs/inner_loop.log" 2>&1 &
+inner_loop "${common[@]}" "${sync_inner[@]}" >"$out/logs/inner_loop.log" 2>&1 &
 pids[inner_loop]=$!
 
 # Wait for the simulator to end by itself; a controller that dies, or the wall-clock limit,
@@ -217,7 +234,7 @@ EOF
 python -m pipeline_servo.tools.run_summary "$out/run.csv" --params-file "$params" \
   --servo-record "$out/outer_loop.csv" \
   --extra "$out/simulator.json" --extra "$out/processes.json" \
-  --set "scenario=$scenario_name" --set "controller=$controller" --set "mode=$mode" \
+  --set "scenario=$scenario_name" --set "controller=$controller" --set "mode=$mode" --set "timing=$timing" \
   --set "seed=$seed" --out "$out/summary.json" >/dev/null
 status=$?
 python -m pipeline_servo.tools.plot_run "$out/run.csv" --out "$out/plots" \

@@ -106,6 +106,7 @@ outer_loop:
     sensor_qos: reliable
 inner_loop:
   ros__parameters:
+    trigger: imu   # tick on the IMU grid with the previous tick's references (one 20 ms period old): the loops side by side, as on a vehicle
     K_V: [145.4, 418.5, 480.0]
     K_Omega: [96.9, 124.7, 70.0]
     K_iV: [145.4, 418.5, 480.0]   # differs from Sec. 5.2 (0.1 K_V): see 1. above

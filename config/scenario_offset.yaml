@@ -87,6 +87,7 @@ outer_loop:
     sensor_qos: reliable
 inner_loop:
   ros__parameters:
+    trigger: imu   # tick on the IMU grid with the previous tick's references (one 20 ms period old): the loops side by side, as on a vehicle
     K_V: [145.4, 418.5, 480.0]
     K_Omega: [96.9, 124.7, 70.0]
     K_iV: [14.54, 41.85, 48.0]

@@ -101,3 +101,27 @@ def test_sim_loop_lockstep_meets_the_criteria(scenario, tmp_path):
     # the criteria, and the exit status that reflects them
     assert proc.returncode == 0, (failed, summary.get("failures"), proc.stdout[-3000:])
     assert summary["passed"] and not failed
+
+
+def test_sim_loop_timing_synchronous_overrides_the_scenario(tmp_path):
+    """``--timing synchronous``: no camera latency and the inner loop on the references of the
+    same tick, whatever the scenario file says (its values are 50 ms and ``trigger: imu``)."""
+    sc = yaml.safe_load((REPO / "config" / "scenario_pool.yaml").read_text())
+    assert sc["simulator"]["ros__parameters"]["camera_latency_s"] > 0.0
+    assert sc["inner_loop"]["ros__parameters"]["trigger"] == "imu"
+    out = tmp_path / "sync"
+    domain = str(10 + (os.getpid() + 7) % 90)
+    proc = subprocess.run(
+        [str(REPO / "sim_loop.sh"), "--duration", "3", "--timing", "synchronous",
+         "--domain", domain, "--out", str(out)],
+        cwd=REPO, capture_output=True, text=True, timeout=300,
+    )
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["timing"] == "synchronous", proc.stdout + proc.stderr
+    assert summary["simulator"]["ok"] and summary["simulator"]["camera_latency_s"] == 0.0
+    assert "trigger=reference" in (out / "logs" / "inner_loop.log").read_text()
+    assert "feature_latency_s=0.0" in (out / "logs" / "outer_loop.log").read_text()
+    assert summary["servo_record"]["matched"] == summary["simulator"]["rows"] > 100
+    bad = subprocess.run([str(REPO / "sim_loop.sh"), "--timing", "sometimes"], cwd=REPO,
+                         capture_output=True, text=True, timeout=60)
+    assert bad.returncode == 2 and "--timing must be" in bad.stderr

@@ -258,8 +258,8 @@ class InnerLoopNode(Node):
         self.create_timer(1.0 / v["rate_hz"], self._on_watchdog)
         self.diag.set("mode", self._mode)
         self.get_logger().info(
-            f"inner loop: roll_actuated={v['roll_actuated']}, F_max={v['F_max']}, "
-            f"Gamma_max={v['Gamma_max']}"
+            f"inner loop: trigger={v['trigger']}, roll_actuated={v['roll_actuated']}, "
+            f"F_max={v['F_max']}, Gamma_max={v['Gamma_max']}"
         )
 
     def _reset_state(self) -> None:

@@ -279,7 +279,8 @@ class OuterLoopNode(Node):
         self.diag.set("controller", v["controller"])
         self.get_logger().info(
             f"outer loop '{v['controller']}' at {v['rate_hz']} Hz (IMU-triggered), "
-            f"v_r={v['v_r']} m/s, feature_timeout_s={v['feature_timeout_s']}"
+            f"v_r={v['v_r']} m/s, feature_timeout_s={v['feature_timeout_s']}, "
+            f"feature_latency_s={v['feature_latency_s']}"
         )
 
     def _reset_state(self) -> None:

@@ -794,6 +794,7 @@ class SimulatorNode(Node):
             "mode": self.v["mode"],
             "seed": int(self.v["seed"]),
             "sim_time_s": sim_s,
+            "camera_latency_s": self.camera_latency_ns * 1e-9,
             "wall_time_s": wall,
             "real_time_factor": (sim_s / wall) if wall > 0 else None,
             "cpu_time_s": (self.cpu_end or time.process_time()) - self.cpu_start,
