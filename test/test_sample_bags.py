@@ -114,13 +114,63 @@ def test_pool_run_converges_above_the_pipe():
     assert abs(first[0]) > 0.25 and abs(last[0]) < 0.02 and abs(last[1]) < 0.02
 
 
+FLOAT_TOL = 1e-9
+"""Relative tolerance of floating-point fields between the committed bags and a fresh run: the
+generator is deterministic, but numpy's CPU-dispatched kernels (SIMD variants of exp, sin, ...)
+may round the last bit differently on another machine (seen: 2e-16 m in a pose)."""
+PIXEL_TOL = (2, 1e-3)
+"""Images: at most this fraction of pixels may differ, by at most this many grey levels (a
+last-bit pose difference can flip the rounding of a pixel; JPEG spreads it over its block)."""
+
+
+def _compare(a, b, where: str) -> None:
+    """Field by field: exact for integers and strings, within :data:`FLOAT_TOL` for floats."""
+    if isinstance(a, np.ndarray):
+        assert isinstance(b, np.ndarray) and a.shape == b.shape and a.dtype == b.dtype, where
+        if a.dtype.kind == "f":
+            np.testing.assert_allclose(b, a, rtol=FLOAT_TOL, atol=FLOAT_TOL, err_msg=where)
+        else:
+            assert np.array_equal(a, b), where
+    elif isinstance(a, float):
+        assert b == pytest.approx(a, rel=FLOAT_TOL, abs=FLOAT_TOL), where
+    elif isinstance(a, (int, str, bytes)) or a is None:
+        assert a == b, where
+    elif isinstance(a, (list, tuple)):
+        assert len(a) == len(b), where
+        for i, (x, y) in enumerate(zip(a, b, strict=True)):
+            _compare(x, y, f"{where}[{i}]")
+    else:  # a message
+        for f in a.__dataclass_fields__:
+            if f != "__msgtype__":
+                _compare(getattr(a, f), getattr(b, f), f"{where}.{f}")
+
+
+def _messages(path: Path) -> list[tuple[str, int, str, object]]:
+    with bagio.open_bag(path) as r:
+        return [(c.topic, log_ns, c.msgtype, r.deserialize(raw, c.msgtype))
+                for c, log_ns, raw in bagio.iter_messages(r, r.connections)]
+
+
 @pytest.mark.parametrize("name", sorted(BY_NAME))
-def test_regeneration_is_byte_identical(tmp_path, name):
-    """The documented command reproduces the committed bags exactly."""
+def test_regeneration_reproduces_the_committed_bags(tmp_path, name):
+    """The documented command reproduces the committed bags: the same messages in the same order
+    with the same stamps, every field equal (floats to :data:`FLOAT_TOL`, images to
+    :data:`PIXEL_TOL`). On the machine that wrote them the files are byte-identical too."""
     run = BY_NAME[name]
     path = make_sample_bags.generate(run, tmp_path)
-    for f in (BAGS / run.name).iterdir():
-        assert (path / f.name).read_bytes() == f.read_bytes(), (
-            f"{f} differs from a fresh run: regenerate with "
-            "python -m pipeline_servo.tools.make_sample_bags --out bags/ --force"
-        )
+    hint = ("regenerate with python -m pipeline_servo.tools.make_sample_bags --out bags/ "
+            "--force")
+    old, new = _messages(BAGS / run.name), _messages(path)
+    assert [m[:3] for m in new] == [m[:3] for m in old], hint
+    n_images = 0
+    for i, ((topic, _, msgtype, a), (_, _, _, b)) in enumerate(zip(old, new, strict=True)):
+        where = f"{name} message {i} on {topic}"
+        if "image" in topic:
+            ia = bagio.image_from_msg(a, msgtype).astype(int)
+            ib = bagio.image_from_msg(b, msgtype).astype(int)
+            d = np.abs(ia - ib)
+            assert d.max() <= PIXEL_TOL[0] and (d > 0).mean() <= PIXEL_TOL[1], (where, hint)
+            n_images += 1
+            continue
+        _compare(a, b, where)
+    assert n_images == int(run.duration_s * make_sample_bags.CAMERA_HZ) + 1
