@@ -575,6 +575,25 @@ def test_projection_search_finds_faint_far_pipes():
     assert found["off"] == 0 and found["colour_opponent"] <= 3, found
 
 
+def test_projection_pairs_need_only_a_weak_interior_contrast():
+    # far pipes on gravel in moderately turbid water (benchmark frames, 640x480): in the
+    # minus-blue channel the lit centre of the pipe is near the floor's level, so the colour
+    # channel's interior test (0.8 of the border steps) rejected these correct projection pairs
+    frames = _bench_frames((219, 483, 647, 671, 896, 1416), CAM)
+    assert all(res.truth.fully_in_view for res in frames)
+    found = {}
+    for name, kw in (("new", {}), ("old", {"proj_interior_ratio": 0.8})):
+        p = DetectorParams.from_params({**kw, "tracking": False})
+        n = 0
+        for res in frames:
+            d = LineDetector(p, CAM).detect(res.image)
+            if d.borders is not None:
+                assert max(border_errors(d, res.truth, CAM)[1]) < 3.0, (name, res.truth.stamp_s)
+                n += 1
+        found[name] = n
+    assert found["new"] >= 5 and found["old"] <= 1, found  # the test can fail
+
+
 def test_projection_search_is_off_at_320x240():
     # gravel in moderately turbid water at 320x240 (benchmark frames): there the colour
     # channel's borders are located only to 2-5 px, and the projection search (if run) reports

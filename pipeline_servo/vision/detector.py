@@ -80,7 +80,8 @@ keeps Canny + ``cv2.HoughLines`` at its heart and adds what makes it reliable:
    The ``proj_max_candidates`` best are refined border by border on strip projections at
    full resolution (fine angle and offset, :meth:`LineDetector._strip_refine`), measured
    with ``proj_stations`` long-averaged profiles and the per-line tests, and paired with
-   every pair test of step 6, the band-profile tests whatever the confidence.
+   every pair test of step 6 and of the colour channel (the interior test with
+   ``proj_interior_ratio``), the band-profile tests whatever the confidence.
 8. **Tracking** (``tracking``): the borders are predicted with constant velocity; the predicted
    borders are first re-measured directly (``track_direct``, search ``±track_search_px``, no
    Canny/Hough); when that fails, Canny + Hough run in a band of ``±track_roi_px`` around each
@@ -337,6 +338,11 @@ class DetectorParams:
         6.0, 0.0, 100.0, "min step of a candidate pair's weaker border in its projection "
         "profile over the robust spread (1.48 MAD) of the steps of all projections")
     proj_max_candidates: int = _p(3, 1, 20, "candidate pairs of the projection search refined")
+    proj_interior_ratio: float = _p(
+        0.2, 0.0, 2.0, "colour_interior_ratio of a projection pair: in the minus-blue channel "
+        "a far pipe's lit centre is nearer the floor's level than its dark rims, whose step "
+        "the borders measure (0.8 rejected 25 of the benchmark's correct far pipes at "
+        "640×480; 0.2 no more wrong)")
     proj_refine_angle_deg: float = _p(
         0.25, 0.05, 2.0, "strip refinement of each candidate border: projections of a strip "
         "along it at full resolution, rotated in steps of this [deg] within "
@@ -1170,12 +1176,13 @@ class LineDetector:
                 return True
         return False
 
-    def _coloured_interior(self, m1: _Measured, m2: _Measured) -> bool:
+    def _coloured_interior(self, m1: _Measured, m2: _Measured, ratio: float) -> bool:
         """Colour channel: whether the centre line between the borders differs from the floor.
 
         At 16 stations along ``m1``'s inlier span: the centre point between the borders and the
         points ``mean(far_window_px)`` outside each border; the medians of
-        ``polarity × (centre − outside_i)`` must reach ``colour_interior_ratio × |step_i|``.
+        ``polarity × (centre − outside_i)`` must reach ``ratio × |step_i|`` (``ratio``:
+        ``colour_interior_ratio``, or ``proj_interior_ratio`` for a projection pair).
         """
         p = self.params
         l1, l2 = m1.line, m2.line
@@ -1196,8 +1203,7 @@ class LineDetector:
         pol = float(self._polarity)
         d_1 = float(np.median(pol * (v[0] - v[1])))
         d_2 = float(np.median(pol * (v[0] - v[2])))
-        r = p.colour_interior_ratio
-        return d_1 >= r * m1.abs_step and d_2 >= r * m2.abs_step
+        return d_1 >= ratio * m1.abs_step and d_2 >= ratio * m2.abs_step
 
     def _band_profile(
         self, m1: _Measured, m2: _Measured, n_stations: int = 32
@@ -1370,7 +1376,7 @@ class LineDetector:
         return t_in / step, t_out / step
 
     def _best_pair(
-        self, cands: list[_Measured], track: _Track | None, force_band: bool = False
+        self, cands: list[_Measured], track: _Track | None, projected: bool = False
     ) -> tuple[_Measured, _Measured, float] | None:
         p = self.params
         good = [m for m in cands if m.ok and not self._is_thin_line_side(m, cands)]
@@ -1417,7 +1423,7 @@ class LineDetector:
             conf *= min(1.0, contrast / (1.5 * max(p.min_step_contrast, 1e-6)))
             if conf < p.min_confidence:
                 continue  # a less likely pair may still be confident enough
-            gated = (force_band or conf <= p.band_check_confidence) and (
+            gated = (projected or conf <= p.band_check_confidence) and (
                 p.band_min_salience > 0 or p.band_max_overshoot < 10.0
                 or p.band_max_roughness < 10.0)
             if min(m1.sharpness, m2.sharpness) < p.pair_min_sharpness:
@@ -1445,7 +1451,8 @@ class LineDetector:
                     self._count("rejected_floor_texture")
                     continue  # the floor's pattern runs through the band
             if self._polarity:
-                if not self._coloured_interior(m1, m2):
+                ratio = p.proj_interior_ratio if projected else p.colour_interior_ratio
+                if not self._coloured_interior(m1, m2, ratio):
                     continue
             elif min(abs(m1.step) / max(m1.abs_step, 1e-6), abs(m2.step) / max(m2.abs_step, 1e-6)
                      ) < p.grey_step_consistency:
@@ -1615,7 +1622,7 @@ class LineDetector:
             if any(m is None or not m.ok for m in ms):
                 self._count("projection_line_failed")
                 continue
-            pair = self._best_pair([m for m in ms if m is not None], None, force_band=True)
+            pair = self._best_pair([m for m in ms if m is not None], None, projected=True)
             if pair is None:
                 self._count("projection_pair_failed")
                 continue
