@@ -316,12 +316,12 @@ class DetectorParams:
         "(as colour_weights; its tests use colour_polarity): default minus blue, in which a "
         "brown pipe on grey gravel under blue-green water light differs most and which, "
         "unlike the colour-opponent channel, keeps JPEG's full-resolution luma detail (benchmark "
-        "at 640×480: 18 more correct than without the projection search, the colour-opponent "
-        "channel 11; neither more wrong)")
+        "at 640×480, interior ratio 0.8: 18 more correct than without the projection search, "
+        "the colour-opponent channel 11; neither more wrong)")
     proj_min_image_width: int = _p(
         480, 0, 8192, "the projection search runs on images at least this wide [px]: at "
         "320×240 its borders were located only to 2–5 px often, and it added wrong "
-        "detections there (benchmark, seed 1: 23 more correct, 4 more wrong)")
+        "detections there (benchmark, seed 1: 42 more correct, 5 more wrong; 0 = on)")
     proj_width_px: int = _p(
         160, 40, 1280, "the projections are taken on the first pyramid level at most 1.5 "
         "times this wide [px]")
