@@ -594,6 +594,24 @@ def test_projection_pairs_need_only_a_weak_interior_contrast():
     assert found["new"] >= 5 and found["old"] <= 1, found  # the test can fail
 
 
+def test_projection_search_snr_threshold_finds_fainter_pipes():
+    # far pipes on gravel and sand in moderately turbid water (benchmark frames, 640x480) whose
+    # weaker projection step is 5-6 robust spreads: found with proj_min_snr 5, not with 6
+    frames = _bench_frames((162, 752, 882, 1241), CAM)
+    assert all(res.truth.fully_in_view for res in frames)
+    found = {}
+    for name, kw in (("new", {}), ("old", {"proj_min_snr": 6.0})):
+        p = DetectorParams.from_params({**kw, "tracking": False})
+        n = 0
+        for res in frames:
+            d = LineDetector(p, CAM).detect(res.image)
+            if d.borders is not None:
+                assert max(border_errors(d, res.truth, CAM)[1]) < 3.0, (name, res.truth.stamp_s)
+                n += 1
+        found[name] = n
+    assert found["new"] >= 3 and found["old"] == 0, found  # the test can fail
+
+
 def test_projection_search_is_off_at_320x240():
     # gravel in moderately turbid water at 320x240 (benchmark frames): there the colour
     # channel's borders are located only to 2-5 px, and the projection search (if run) reports

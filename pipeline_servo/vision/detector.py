@@ -335,8 +335,9 @@ class DetectorParams:
     proj_step_px: int = _p(
         2, 1, 10, "half-width of the step filter on a projection profile [px of the level]")
     proj_min_snr: float = _p(
-        6.0, 0.0, 100.0, "min step of a candidate pair's weaker border in its projection "
-        "profile over the robust spread (1.48 MAD) of the steps of all projections")
+        5.0, 0.0, 100.0, "min step of a candidate pair's weaker border in its projection "
+        "profile over the robust spread (1.48 MAD) of the steps of all projections "
+        "(benchmark at 640×480: 4 gave 2 false and 2 more wrong detections, 4.5–6 none)")
     proj_max_candidates: int = _p(3, 1, 20, "candidate pairs of the projection search refined")
     proj_interior_ratio: float = _p(
         0.2, 0.0, 2.0, "colour_interior_ratio of a projection pair: in the minus-blue channel "
