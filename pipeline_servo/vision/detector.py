@@ -321,7 +321,7 @@ class DetectorParams:
     proj_min_image_width: int = _p(
         480, 0, 8192, "the projection search runs on images at least this wide [px]: at "
         "320×240 its borders were located only to 2–5 px often, and it added wrong "
-        "detections there (benchmark, seed 1: 42 more correct, 5 more wrong; 0 = on)")
+        "detections there (benchmark, seed 1: 52 more correct, 6 more wrong; 0 = on)")
     proj_width_px: int = _p(
         160, 40, 1280, "the projections are taken on the first pyramid level at most 1.5 "
         "times this wide [px]")
