@@ -310,8 +310,9 @@ def test_outer_loop_feature_latency_uses_borders_from_stamp_plus_latency(ctx):
 
 
 def test_outer_loop_record_csv_holds_what_it_published(ctx, tmp_path):
-    """record_csv: written when the node is destroyed, one row per published tick, the values of
-    the published messages exactly (the simulator's record merges it by stamp)."""
+    """record_csv: one flushed row per published tick, written as it goes (complete while the
+    node runs), the values of the published messages exactly (the simulator's record merges it
+    by stamp); an unwritable path is refused at start."""
     from pipeline_servo.tools.run_summary import SERVO_COLUMNS
 
     path = tmp_path / "outer.csv"
@@ -329,10 +330,10 @@ def test_outer_loop_record_csv_holds_what_it_published(ctx, tmp_path):
         for k in range(3):
             rig.pub("/imu/data", imu(t0 + k * 20_000_000, R, Omega), common.SENSOR_QOS)
             rig.wait(lambda k=k: len(vel) > k and len(d1) > k)
-        assert not path.exists()  # written at shutdown, not during the run
+        lines = path.read_text().splitlines()  # before shutdown: flushed per tick
         rig.close()
         closed = True
-        lines = path.read_text().splitlines()
+        assert path.read_text().splitlines() == lines
         assert lines[0].split(",") == list(SERVO_COLUMNS)
         rows = [[float(c) for c in line.split(",")] for line in lines[1:]]
         assert len(rows) == 3
@@ -345,6 +346,9 @@ def test_outer_loop_record_csv_holds_what_it_published(ctx, tmp_path):
     finally:
         if not closed:
             rig.close()
+    (tmp_path / "a_file").write_text("not a directory")
+    with pytest.raises(ValueError, match="record_csv"):
+        _outer(ctx, record_csv=str(tmp_path / "a_file" / "x.csv"))
 
 
 def test_outer_loop_waits_for_announced_borders(ctx):

@@ -31,9 +31,10 @@ announcement the simulator sent before the tick's IMU sample has reached this pr
 that sample (one sender's samples reach a process's shared-memory port in order), so it is always
 seen.
 
-Record (parameter ``record_csv``): every published tick is kept (stamp, ``U``, ``q``, ``δ1``,
-``V_r``, ``Ω_r``; :data:`tools.run_summary.SERVO_COLUMNS`) and written to the file when the node
-is destroyed (SIGINT/SIGTERM; a killed process writes nothing). ``sim_loop.sh`` merges it into the
+Record (parameter ``record_csv``): every published tick is written to the file as it is published
+(stamp, ``U``, ``q``, ``δ1``, ``V_r``, ``Ω_r``; :data:`tools.run_summary.SERVO_COLUMNS`; one line
+flushed per tick, so a process that is killed or crashes at shutdown leaves every tick it
+published). ``sim_loop.sh`` merges it into the
 simulator's run record by stamp, so that the simulator needs no subscription to ``/servo/*``: the
 plot topics are then published to no reader, and cost next to nothing.
 
@@ -56,7 +57,6 @@ from __future__ import annotations
 import sys
 from collections import deque
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -102,7 +102,7 @@ from pipeline_servo.nodes.common import (
     stamp_to_ns,
     take_waiting,
 )
-from pipeline_servo.tools.run_summary import write_servo_csv
+from pipeline_servo.tools.run_summary import ServoRecordWriter
 
 NODE_NAME = "outer_loop"
 
@@ -166,7 +166,7 @@ PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec("sensor_qos", "best_effort", "QoS of /imu/data and /camera/camera_info",
               read_only=True, choices=("best_effort", "reliable")),
     ParamSpec("record_csv", "", "write every published tick (stamp, U, q, δ1, V_r, Ω_r) to "
-              "this CSV file when the node shuts down ('' = no record; "
+              "this CSV file, one flushed line per tick ('' = no record; "
               "tools.run_summary.SERVO_COLUMNS)", read_only=True),
 )
 
@@ -253,7 +253,11 @@ class OuterLoopNode(Node):
         self._mode = MODE_WAITING
         self._reset_state()
         self.last_output: TickOutput | None = None
-        self._record: list[tuple[float, ...]] | None = [] if v["record_csv"] else None
+        try:
+            self._record: ServoRecordWriter | None = (
+                ServoRecordWriter(v["record_csv"]) if v["record_csv"] else None)
+        except OSError as e:
+            raise ValueError(f"record_csv {v['record_csv']!r}: {e}") from e
         self._delta2_text = Lazy(lambda: np.round(self._delta2, 4).tolist())
         self._delta1_text = Lazy(lambda: f"{float(np.linalg.norm(self._delta1_prev)):.4f}")
 
@@ -568,25 +572,20 @@ class OuterLoopNode(Node):
         self._pub_d1.publish(vectors_cdr(stamp_ns, fid, d1))
         self.counters.inc("ticks")
         if self._record is not None:
-            self._record.append((stamp_ns * 1e-9, *U, *q, *d1, *ref.V_r, *ref.Omega_r))
-
-    def write_record(self) -> Path | None:
-        """Write the ticks kept so far to ``record_csv`` (``None`` when there is no record)."""
-        record = getattr(self, "_record", None)  # None too when __init__ failed before it
-        if record is None:
-            return None
-        return write_servo_csv(self._values["record_csv"], record)
+            try:
+                self._record.write((stamp_ns * 1e-9, *U, *q, *d1, *ref.V_r, *ref.Omega_r))
+            except OSError as e:
+                self.counters.inc("record_errors")
+                self.get_logger().error(f"record_csv: {e}; no more rows are recorded")
+                self._record = None
 
     def destroy_node(self) -> None:
-        """Write the record (``record_csv``), then destroy the node."""
-        try:
-            path = self.write_record()
-        except OSError as e:
-            self.get_logger().error(f"record not written: {e}")
-        else:
-            if path is not None:
-                self.get_logger().info(f"record of {len(self._record or ())} ticks: {path}")
-            self._record = None  # written once (rclpy may destroy the node twice)
+        """Close the record (``record_csv``), then destroy the node."""
+        record = getattr(self, "_record", None)  # None too when __init__ failed before it
+        if record is not None:
+            record.close()
+            self.get_logger().info(f"record of {record.rows} ticks: {record.path}")
+            self._record = None  # rclpy may destroy the node twice
         super().destroy_node()
 
     @property

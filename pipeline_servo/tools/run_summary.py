@@ -83,6 +83,36 @@ def write_servo_csv(path: str | Path, rows: Sequence[Sequence[float | None]]) ->
     return _write_table(path, SERVO_COLUMNS, rows)
 
 
+class ServoRecordWriter:
+    """The outer loop's record, written as it goes.
+
+    The header at once, then one flushed line per :meth:`write` (a process that dies keeps every
+    row it wrote). Raises ``OSError`` when the file cannot be created or written.
+    """
+
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._f = self.path.open("w", newline="")
+        self._w = csv.writer(self._f)
+        self._w.writerow(SERVO_COLUMNS)
+        self._f.flush()
+        self.rows = 0
+
+    def write(self, row: Sequence[float | None]) -> None:
+        """One row in :data:`SERVO_COLUMNS` order."""
+        if len(row) != len(SERVO_COLUMNS):
+            raise RunRecordError(f"row has {len(row)} values, expected {len(SERVO_COLUMNS)}")
+        self._w.writerow([format_cell(x) for x in row])
+        self._f.flush()
+        self.rows += 1
+
+    def close(self) -> None:
+        """Close the file (idempotent)."""
+        if not self._f.closed:
+            self._f.close()
+
+
 def _write_table(path: str | Path, header: Sequence[str],
                  rows: Sequence[Sequence[float | None]]) -> Path:
     p = Path(path)
