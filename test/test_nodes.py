@@ -223,17 +223,26 @@ def _outer_rig(ctx, **overrides) -> Rig:
 POSE = ((0.5, 0.3, -1.2), (0.08, -0.05, 0.25))  # camera centre (NED), (roll, pitch, yaw)
 
 
+POSE_OMEGA = np.array([0.02, -0.03, 0.05])
+
+
+def _send_pose_borders(rig: Rig, t0: int) -> tuple[PolygonStamped, np.ndarray, np.ndarray]:
+    """Publish the exact borders seen from :data:`POSE` stamped ``t0``; (msg, R, Ω) for the
+    IMU samples that follow."""
+    p_C, eul = POSE
+    R = euler_to_R(*eul)
+    msg = common.polygon_from_borders(common.make_header(t0, "camera"),
+                                      border_points(Pipeline(), p_C, R))
+    rig.pub("/pipeline/borders", msg)
+    rig.settle(0.05)
+    return msg, R, POSE_OMEGA.copy()
+
+
 def test_outer_loop_matches_pure_core_on_frame_and_between_frames(ctx):
     rig = _outer_rig(ctx, sync_with_camera=False)
     try:
-        p_C, eul = POSE
-        R = euler_to_R(*eul)
-        Omega = np.array([0.02, -0.03, 0.05])
         t0 = 10 * SEC
-        msg = common.polygon_from_borders(common.make_header(t0, "camera"),
-                                          border_points(Pipeline(), p_C, R))
-        rig.pub("/pipeline/borders", msg)
-        rig.settle(0.05)
+        msg, R, Omega = _send_pose_borders(rig, t0)
         rig.pub("/imu/data", imu(t0, R, Omega), common.SENSOR_QOS)
         vel = rig.got["/servo/velocity_ref"]
         rig.wait(lambda: len(vel) >= 1 and len(rig.got["/servo/accel_ref"]) >= 1
@@ -281,14 +290,8 @@ def test_outer_loop_feature_latency_uses_borders_from_stamp_plus_latency(ctx):
     gyro, exactly as the pure core computes it."""
     rig = _outer_rig(ctx, sync_with_camera=False, feature_latency_s=0.05)
     try:
-        p_C, eul = POSE
-        R = euler_to_R(*eul)
-        Omega = np.array([0.02, -0.03, 0.05])
         t0 = 10 * SEC
-        msg = common.polygon_from_borders(common.make_header(t0, "camera"),
-                                          border_points(Pipeline(), p_C, R))
-        rig.pub("/pipeline/borders", msg)
-        rig.settle(0.05)
+        msg, R, Omega = _send_pose_borders(rig, t0)
         vel = rig.got["/servo/velocity_ref"]
         for k in range(4):
             rig.pub("/imu/data", imu(t0 + k * 20_000_000, R, Omega), common.SENSOR_QOS)

@@ -37,6 +37,26 @@ def _start(env, tmp_path, *extra):
                             stderr=subprocess.STDOUT, start_new_session=True)
 
 
+def _serve_until_exit(proc, ex, node, ctx) -> None:
+    """Spin the probe ``node`` until the simulator ``proc`` ends (≤ 60 s), which must be with
+    status 0; then stop everything (the simulator killed if it is still running)."""
+    import rclpy
+
+    try:
+        deadline = time.monotonic() + 60.0
+        while proc.poll() is None and time.monotonic() < deadline:
+            ex.spin_once(timeout_sec=0.05)
+        out = proc.stdout.read().decode()
+        assert proc.poll() == 0, out
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+        ex.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown(context=ctx)
+
+
 def test_simulator_registers_publishes_and_exits_on_sigint(ros_env, tmp_path, monkeypatch):
     for k in ("ROS_AUTOMATIC_DISCOVERY_RANGE", "ROS_DOMAIN_ID"):
         monkeypatch.setenv(k, ros_env[k])
@@ -168,19 +188,7 @@ def test_lockstep_waits_for_each_answer_and_records_the_wrench(ros_env, tmp_path
     ex.add_node(node)
     proc = _start(ros_env, tmp_path, "-p", "mode:=lockstep", "-p", "duration_s:=2.0",
                   "-p", "wait_for_peers_s:=20.0", "-p", "lockstep_timeout_s:=5.0")
-    try:
-        deadline = time.monotonic() + 60.0
-        while proc.poll() is None and time.monotonic() < deadline:
-            ex.spin_once(timeout_sec=0.05)
-        out = proc.stdout.read().decode()
-        assert proc.poll() == 0, out
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait()
-        ex.shutdown()
-        node.destroy_node()
-        rclpy.try_shutdown(context=ctx)
+    _serve_until_exit(proc, ex, node, ctx)
     summary = json.loads((tmp_path / "sim.json").read_text())
     assert summary["ok"] and summary["finished"] and summary["peers_found"]
     assert summary["lockstep_timeouts"] == 0
@@ -276,19 +284,7 @@ def test_lockstep_records_the_outer_loop_topics_of_each_tick(ros_env, tmp_path, 
     proc = _start(ros_env, tmp_path, "-p", "mode:=lockstep", "-p", "duration_s:=1.0",
                   "-p", "wait_for_peers_s:=20.0", "-p", "lockstep_timeout_s:=5.0",
                   "-p", f"record_servo_topics:={str(record_servo).lower()}")
-    try:
-        deadline = time.monotonic() + 60.0
-        while proc.poll() is None and time.monotonic() < deadline:
-            ex.spin_once(timeout_sec=0.05)
-        out = proc.stdout.read().decode()
-        assert proc.poll() == 0, out
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait()
-        ex.shutdown()
-        node.destroy_node()
-        rclpy.try_shutdown(context=ctx)
+    _serve_until_exit(proc, ex, node, ctx)
     summary = json.loads((tmp_path / "sim.json").read_text())
     assert summary["ok"] and summary["peers_found"] and summary["lockstep_timeouts"] == 0
     assert summary["counters"].get("servo_topics_late", 0) == 0
@@ -354,19 +350,7 @@ def test_lockstep_camera_latency_waits_for_borders_only_after_it(ros_env, tmp_pa
     proc = _start(ros_env, tmp_path, "-p", "mode:=lockstep", "-p", "duration_s:=1.0",
                   "-p", "wait_for_peers_s:=20.0", "-p", "lockstep_timeout_s:=2.0",
                   "-p", "camera_latency_s:=0.05")
-    try:
-        deadline = time.monotonic() + 60.0
-        while proc.poll() is None and time.monotonic() < deadline:
-            ex.spin_once(timeout_sec=0.05)
-        out = proc.stdout.read().decode()
-        assert proc.poll() == 0, out
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait()
-        ex.shutdown()
-        node.destroy_node()
-        rclpy.try_shutdown(context=ctx)
+    _serve_until_exit(proc, ex, node, ctx)
     summary = json.loads((tmp_path / "sim.json").read_text())
     assert summary["ok"] and summary["lockstep_timeouts"] == 0
     assert summary["images"] == 8  # 7 Hz over [0, 1] s

@@ -135,6 +135,28 @@ class RunRecord:
     nonfinite_cells: int
 
 
+def _read_table(path: Path, required: Sequence[str]) -> tuple[list[str], list[list[str]]]:
+    """Header and rows (text) of a CSV table with the ``required`` columns.
+
+    Raises :class:`RunRecordError` when unreadable, a column is missing or a row is not as long
+    as the header.
+    """
+    try:
+        with path.open(newline="") as f:
+            reader = csv.reader(f)
+            header = [h.strip() for h in next(reader)]
+            rows = list(reader)
+    except (OSError, StopIteration, csv.Error) as exc:
+        raise RunRecordError(f"cannot read {path}: {exc}") from exc
+    missing = [c for c in required if c not in header]
+    if missing:
+        raise RunRecordError(f"{path}: missing columns {missing}")
+    for i, row in enumerate(rows):
+        if len(row) != len(header):
+            raise RunRecordError(f"{path}: row {i + 2} has {len(row)} cells, header {len(header)}")
+    return header, rows
+
+
 def read_run_csv(path: str | Path) -> RunRecord:
     """Read a run-record CSV.
 
@@ -145,21 +167,10 @@ def read_run_csv(path: str | Path) -> RunRecord:
     :data:`RUN_COLUMNS` (extra columns are kept).
     """
     p = Path(path)
-    try:
-        with p.open(newline="") as f:
-            reader = csv.reader(f)
-            header = [h.strip() for h in next(reader)]
-            rows = list(reader)
-    except (OSError, StopIteration, csv.Error) as exc:
-        raise RunRecordError(f"cannot read run record {p}: {exc}") from exc
-    missing = [c for c in RUN_COLUMNS if c not in header]
-    if missing:
-        raise RunRecordError(f"{p}: missing columns {missing}")
+    header, rows = _read_table(p, RUN_COLUMNS)
     data = np.full((len(rows), len(header)), np.nan)
     bad = 0
     for i, row in enumerate(rows):
-        if len(row) != len(header):
-            raise RunRecordError(f"{p}: row {i + 2} has {len(row)} cells, header {len(header)}")
         for j, cell in enumerate(row):
             s = cell.strip()
             if not s:
@@ -182,23 +193,6 @@ class MergeResult:
     run_rows: int
     servo_rows: int
     matched: int
-
-
-def _read_table(path: Path, required: Sequence[str]) -> tuple[list[str], list[list[str]]]:
-    try:
-        with path.open(newline="") as f:
-            reader = csv.reader(f)
-            header = [h.strip() for h in next(reader)]
-            rows = list(reader)
-    except (OSError, StopIteration, csv.Error) as exc:
-        raise RunRecordError(f"cannot read {path}: {exc}") from exc
-    missing = [c for c in required if c not in header]
-    if missing:
-        raise RunRecordError(f"{path}: missing columns {missing}")
-    for i, row in enumerate(rows):
-        if len(row) != len(header):
-            raise RunRecordError(f"{path}: row {i + 2} has {len(row)} cells, header {len(header)}")
-    return header, rows
 
 
 def _stamp_key(cell: str, where: str) -> int:
