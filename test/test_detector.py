@@ -575,22 +575,26 @@ def test_projection_search_finds_faint_far_pipes():
     assert found["off"] == 0 and found["colour_opponent"] <= 3, found
 
 
+def _correct_detections(frames, overrides: dict, name: str) -> int:
+    """Frames (640x480, tracking off) detected with ``overrides``; every detection within 3 px."""
+    p = DetectorParams.from_params({**overrides, "tracking": False})
+    n = 0
+    for res in frames:
+        d = LineDetector(p, CAM).detect(res.image)
+        if d.borders is not None:
+            assert max(border_errors(d, res.truth, CAM)[1]) < 3.0, (name, res.truth.stamp_s)
+            n += 1
+    return n
+
+
 def test_projection_pairs_need_only_a_weak_interior_contrast():
     # far pipes on gravel in moderately turbid water (benchmark frames, 640x480): in the
     # minus-blue channel the lit centre of the pipe is near the floor's level, so the colour
     # channel's interior test (0.8 of the border steps) rejected these correct projection pairs
     frames = _bench_frames((219, 483, 647, 671, 896, 1416), CAM)
     assert all(res.truth.fully_in_view for res in frames)
-    found = {}
-    for name, kw in (("new", {}), ("old", {"proj_interior_ratio": 0.8})):
-        p = DetectorParams.from_params({**kw, "tracking": False})
-        n = 0
-        for res in frames:
-            d = LineDetector(p, CAM).detect(res.image)
-            if d.borders is not None:
-                assert max(border_errors(d, res.truth, CAM)[1]) < 3.0, (name, res.truth.stamp_s)
-                n += 1
-        found[name] = n
+    found = {name: _correct_detections(frames, kw, name)
+             for name, kw in (("new", {}), ("old", {"proj_interior_ratio": 0.8}))}
     assert found["new"] >= 5 and found["old"] <= 1, found  # the test can fail
 
 
@@ -599,16 +603,8 @@ def test_projection_search_snr_threshold_finds_fainter_pipes():
     # weaker projection step is 5-6 robust spreads: found with proj_min_snr 5, not with 6
     frames = _bench_frames((162, 752, 882, 1241), CAM)
     assert all(res.truth.fully_in_view for res in frames)
-    found = {}
-    for name, kw in (("new", {}), ("old", {"proj_min_snr": 6.0})):
-        p = DetectorParams.from_params({**kw, "tracking": False})
-        n = 0
-        for res in frames:
-            d = LineDetector(p, CAM).detect(res.image)
-            if d.borders is not None:
-                assert max(border_errors(d, res.truth, CAM)[1]) < 3.0, (name, res.truth.stamp_s)
-                n += 1
-        found[name] = n
+    found = {name: _correct_detections(frames, kw, name)
+             for name, kw in (("new", {}), ("old", {"proj_min_snr": 6.0}))}
     assert found["new"] >= 3 and found["old"] == 0, found  # the test can fail
 
 
