@@ -57,6 +57,24 @@ def _serve_until_exit(proc, ex, node, ctx) -> None:
         rclpy.try_shutdown(context=ctx)
 
 
+def _run_lockstep_probe(ros_env, tmp_path, node, ctx, on_image, on_imu, *params) -> None:
+    """The probe ``node`` answers the simulator's images (``on_image``) and IMU samples
+    (``on_imu``; a second IMU subscriber stands for the other control loop the simulator waits
+    for); the simulator runs in lockstep with ``params`` until it ends, with status 0."""
+    from rclpy.executors import SingleThreadedExecutor
+    from sensor_msgs.msg import Image, Imu
+
+    from pipeline_servo.nodes.common import RELIABLE_SENSOR_QOS
+
+    node.create_subscription(Image, "/camera/image_raw", on_image, RELIABLE_SENSOR_QOS)
+    node.create_subscription(Imu, "/imu/data", on_imu, RELIABLE_SENSOR_QOS)
+    node.create_subscription(Imu, "/imu/data", lambda m: None, RELIABLE_SENSOR_QOS)
+    ex = SingleThreadedExecutor(context=ctx)
+    ex.add_node(node)
+    proc = _start(ros_env, tmp_path, "-p", "mode:=lockstep", *params)
+    _serve_until_exit(proc, ex, node, ctx)
+
+
 def test_simulator_registers_publishes_and_exits_on_sigint(ros_env, tmp_path, monkeypatch):
     for k in ("ROS_AUTOMATIC_DISCOVERY_RANGE", "ROS_DOMAIN_ID"):
         monkeypatch.setenv(k, ros_env[k])
@@ -153,10 +171,8 @@ def test_lockstep_waits_for_each_answer_and_records_the_wrench(ros_env, tmp_path
         monkeypatch.setenv(k, ros_env[k])
     import rclpy
     from geometry_msgs.msg import PolygonStamped, TwistStamped, WrenchStamped
-    from rclpy.executors import SingleThreadedExecutor
-    from sensor_msgs.msg import Image, Imu
 
-    from pipeline_servo.nodes.common import COMMAND_QOS, RELIABLE_SENSOR_QOS, stamp_to_ns
+    from pipeline_servo.nodes.common import COMMAND_QOS, stamp_to_ns
     from pipeline_servo.tools.run_summary import read_run_csv
 
     ctx = rclpy.Context()
@@ -180,15 +196,8 @@ def test_lockstep_waits_for_each_answer_and_records_the_wrench(ros_env, tmp_path
             pub_w.publish(w)
             ticks.append(t)
 
-    node.create_subscription(Image, "/camera/image_raw", on_image, RELIABLE_SENSOR_QOS)
-    # two IMU subscribers stand for the outer and inner loop the simulator waits for
-    node.create_subscription(Imu, "/imu/data", on_imu, RELIABLE_SENSOR_QOS)
-    node.create_subscription(Imu, "/imu/data", lambda m: None, RELIABLE_SENSOR_QOS)
-    ex = SingleThreadedExecutor(context=ctx)
-    ex.add_node(node)
-    proc = _start(ros_env, tmp_path, "-p", "mode:=lockstep", "-p", "duration_s:=2.0",
+    _run_lockstep_probe(ros_env, tmp_path, node, ctx, on_image, on_imu, "-p", "duration_s:=2.0",
                   "-p", "wait_for_peers_s:=20.0", "-p", "lockstep_timeout_s:=5.0")
-    _serve_until_exit(proc, ex, node, ctx)
     summary = json.loads((tmp_path / "sim.json").read_text())
     assert summary["ok"] and summary["finished"] and summary["peers_found"]
     assert summary["lockstep_timeouts"] == 0
@@ -234,10 +243,8 @@ def test_lockstep_records_the_outer_loop_topics_of_each_tick(ros_env, tmp_path, 
         Vector3Stamped,
         WrenchStamped,
     )
-    from rclpy.executors import SingleThreadedExecutor
-    from sensor_msgs.msg import Image, Imu
 
-    from pipeline_servo.nodes.common import COMMAND_QOS, RELIABLE_SENSOR_QOS, stamp_to_ns
+    from pipeline_servo.nodes.common import COMMAND_QOS, stamp_to_ns
     from pipeline_servo.tools.run_summary import read_run_csv
 
     ctx = rclpy.Context()
@@ -276,15 +283,9 @@ def test_lockstep_records_the_outer_loop_topics_of_each_tick(ros_env, tmp_path, 
         tw.twist.linear.x = float(-n)
         pub_v.publish(tw)
 
-    node.create_subscription(Image, "/camera/image_raw", on_image, RELIABLE_SENSOR_QOS)
-    node.create_subscription(Imu, "/imu/data", on_imu, RELIABLE_SENSOR_QOS)
-    node.create_subscription(Imu, "/imu/data", lambda m: None, RELIABLE_SENSOR_QOS)
-    ex = SingleThreadedExecutor(context=ctx)
-    ex.add_node(node)
-    proc = _start(ros_env, tmp_path, "-p", "mode:=lockstep", "-p", "duration_s:=1.0",
+    _run_lockstep_probe(ros_env, tmp_path, node, ctx, on_image, on_imu, "-p", "duration_s:=1.0",
                   "-p", "wait_for_peers_s:=20.0", "-p", "lockstep_timeout_s:=5.0",
                   "-p", f"record_servo_topics:={str(record_servo).lower()}")
-    _serve_until_exit(proc, ex, node, ctx)
     summary = json.loads((tmp_path / "sim.json").read_text())
     assert summary["ok"] and summary["peers_found"] and summary["lockstep_timeouts"] == 0
     assert summary["counters"].get("servo_topics_late", 0) == 0
@@ -312,10 +313,8 @@ def test_lockstep_camera_latency_waits_for_borders_only_after_it(ros_env, tmp_pa
         monkeypatch.setenv(k, ros_env[k])
     import rclpy
     from geometry_msgs.msg import PolygonStamped, TwistStamped, WrenchStamped
-    from rclpy.executors import SingleThreadedExecutor
-    from sensor_msgs.msg import Image, Imu
 
-    from pipeline_servo.nodes.common import COMMAND_QOS, RELIABLE_SENSOR_QOS, stamp_to_ns
+    from pipeline_servo.nodes.common import COMMAND_QOS, stamp_to_ns
 
     latency = 50_000_000
     ctx = rclpy.Context()
@@ -342,15 +341,9 @@ def test_lockstep_camera_latency_waits_for_borders_only_after_it(ros_env, tmp_pa
         if t % 20_000_000 == 0:
             pub_w.publish(WrenchStamped(header=m.header))
 
-    node.create_subscription(Image, "/camera/image_raw", on_image, RELIABLE_SENSOR_QOS)
-    node.create_subscription(Imu, "/imu/data", on_imu, RELIABLE_SENSOR_QOS)
-    node.create_subscription(Imu, "/imu/data", lambda m: None, RELIABLE_SENSOR_QOS)
-    ex = SingleThreadedExecutor(context=ctx)
-    ex.add_node(node)
-    proc = _start(ros_env, tmp_path, "-p", "mode:=lockstep", "-p", "duration_s:=1.0",
+    _run_lockstep_probe(ros_env, tmp_path, node, ctx, on_image, on_imu, "-p", "duration_s:=1.0",
                   "-p", "wait_for_peers_s:=20.0", "-p", "lockstep_timeout_s:=2.0",
                   "-p", "camera_latency_s:=0.05")
-    _serve_until_exit(proc, ex, node, ctx)
     summary = json.loads((tmp_path / "sim.json").read_text())
     assert summary["ok"] and summary["lockstep_timeouts"] == 0
     assert summary["images"] == 8  # 7 Hz over [0, 1] s

@@ -232,7 +232,6 @@ class InnerLoopNode(Node):
         self._imu_clock_ns: int | None = None
         self._ref_clock_ns: int | None = None
         self._start_clock_ns: int | None = None
-        self._on_imu_grid = v["trigger"] == "imu"
         self._reset_state()
         self._mode = MODE_WAITING
         self.last_wrench: Wrench | None = None
@@ -273,7 +272,8 @@ class InnerLoopNode(Node):
         self._pending: list[tuple[int, Reference, int]] = []  # (stamp, ref, wall since)
         # trigger imu: the tick grid, paired references by stamp, the previous tick's stamp and
         # a tick waiting for its reference (tick stamp, reference stamp needed, wall since)
-        self._grid = TickGrid(self._values["rate_hz"]) if self._on_imu_grid else None
+        self._grid = (TickGrid(self._values["rate_hz"]) if self._values["trigger"] == "imu"
+                      else None)
         self._refs: dict[int, Reference] = {}
         self._last_pair_stamp: int | None = None
         self._prev_tick: int | None = None
@@ -490,7 +490,7 @@ class InnerLoopNode(Node):
         if ref is None:
             self.counters.inc("ticks_without_reference")
             V = self._dvl[1] if self._dvl is not None and self._dvl_fresh(stamp) else np.zeros(3)
-            self._publish(stamp, self._step(Reference.zero(), V, imu, 0.0)[0])
+            self._publish(stamp, self._hold(V, imu))
             return
         dt = 0.0 if self._last_ref_stamp is None else \
             min(max(0.0, (stamp - self._last_ref_stamp) * 1e-9), self._values["max_dt_s"])
@@ -502,10 +502,14 @@ class InnerLoopNode(Node):
         else:
             self._set_mode(MODE_HOLD_DVL, f"no DVL for more than "
                                           f"{self._values['dvl_timeout_s']} s: hold")
-            wrench, _ = self._step(Reference.zero(), np.zeros(3), imu, 0.0)
+            wrench = self._hold(np.zeros(3), imu)
         self._publish(stamp, wrench)
         if self._arrival_ns is not None:
             self.latency_ns.append(monotonic_ns() - self._arrival_ns)
+
+    def _hold(self, V: np.ndarray, imu: ImuSample) -> Wrench:
+        """The hold wrench: zero reference velocities, integrators frozen (not advanced)."""
+        return self._step(Reference.zero(), V, imu, 0.0)[0]
 
     def _step(self, ref: Reference, V: np.ndarray, imu: ImuSample, dt: float) -> (
             tuple[Wrench, InnerLoopState]):
@@ -537,8 +541,7 @@ class InnerLoopNode(Node):
         dvl_fresh = self._dvl is not None and self._dvl_clock_ns is not None and \
             (now - self._dvl_clock_ns) * 1e-9 <= self._values["dvl_timeout_s"]
         V = self._dvl[1] if dvl_fresh and self._dvl is not None else np.zeros(3)
-        wrench, _ = self._step(Reference.zero(), V, imu, 0.0)
-        self._publish(now, wrench)
+        self._publish(now, self._hold(V, imu))
 
     def _publish(self, stamp: int, w: Wrench) -> None:
         F, G = np.asarray(w.F_c, dtype=float), np.asarray(w.Gamma_c, dtype=float)

@@ -79,8 +79,17 @@ def write_run_csv(path: str | Path, rows: Sequence[Sequence[float | None]]) -> P
 
 
 def write_servo_csv(path: str | Path, rows: Sequence[Sequence[float | None]]) -> Path:
-    """Write the outer loop's record (rows in :data:`SERVO_COLUMNS` order); returns the path."""
-    return _write_table(path, SERVO_COLUMNS, rows)
+    """Write the outer loop's record (rows in :data:`SERVO_COLUMNS` order); returns the path.
+
+    The node's own writer (:class:`ServoRecordWriter`), given all rows at once.
+    """
+    w = ServoRecordWriter(path)
+    try:
+        for r in rows:
+            w.write(r)
+    finally:
+        w.close()
+    return w.path
 
 
 class ServoRecordWriter:
