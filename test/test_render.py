@@ -310,3 +310,61 @@ def test_truth_projection_is_the_camera_projection(D):
     xy = np.random.default_rng(1).uniform(-0.8, 0.8, (500, 2))
     np.testing.assert_array_equal(Renderer(cam, SceneParams(floor="tiles"))._project(xy),
                                   cam.project_normalized(xy))
+
+
+def _edge_offset(gray: np.ndarray, cam: CameraModel, m: np.ndarray, ends: np.ndarray) -> float:
+    """Offset [px] of the steepest step across truth line ``m`` from the line (+ = inside).
+
+    The profile across the line is averaged along the middle 80 % of its visible segment
+    ``ends`` (normalized), sampled every 1/8 px; the steepest |gradient| within ±2.5 px is
+    located by a parabola.
+    """
+    import cv2
+
+    a, b = m[0] / cam.fx, m[1] / cam.fy
+    s = math.hypot(a, b)
+    nrm = np.array([a, b]) / s  # towards the inside (m·p > 0)
+    seg = np.column_stack([cam.fx * ends[:, 0] + cam.cx, cam.fy * ends[:, 1] + cam.cy])
+    t = np.linspace(0.1, 0.9, 60)
+    along = seg[0][None, :] + t[:, None] * (seg[1] - seg[0])[None, :]
+    offs = np.arange(-4.0, 4.0001, 0.125)
+    P = along[None, :, :] + offs[:, None, None] * nrm[None, None, :]
+    prof = cv2.remap(gray, P[..., 0].astype(np.float32), P[..., 1].astype(np.float32),
+                     cv2.INTER_LINEAR).mean(axis=1)
+    g = np.abs(np.gradient(prof, offs))
+    idx = np.flatnonzero(np.abs(offs) <= 2.5)
+    j = int(idx[np.argmax(g[idx])])
+    y0, y1, y2 = g[j - 1], g[j], g[j + 1]
+    den = y0 - 2 * y1 + y2
+    return float(offs[j] + (0.5 * (y0 - y2) / den * 0.125 if den < 0 else 0.0))
+
+
+@pytest.mark.parametrize("floor", ["gravel", "sand"])
+def test_rim_is_at_the_truth_at_320_and_agrees_with_a_4x_render(floor):
+    # the full scene (lit pipe with its dark rim, coating, joints, growth, textured floor): the
+    # steepest step across each border of the 320x240 image lies on the truth line, as in the
+    # 1280x960 image of the same pose area-averaged to 320x240 (the coarse lighting grid, the
+    # per-window upsampling and the anti-aliasing put the rim where the silhouette is at every
+    # size; the detector's 320x240 border errors are not the renderer's)
+    import cv2
+
+    sc = SceneParams(floor=floor, turbidity=0.1, noise_sigma=0.0, seed=3)
+    poses = [(1.7, 0.15, 0.1, -0.05, 0.5), (1.2, -0.2, -0.15, 0.1, -0.9), (2.6, 0.3, 0.0, 0.2, 0.2)]
+    small = CameraModel.default(320, 240)
+    for h, lat, roll, pitch, yaw in poses:
+        p, R = _pose(h, lat, roll, pitch, yaw)
+        res = Renderer(small, sc, Pipeline()).render(p, R)
+        big = Renderer(CameraModel.default(1280, 960), sc, Pipeline()).render(p, R).image
+        down = cv2.resize(big, (320, 240), interpolation=cv2.INTER_AREA)
+        t = res.truth
+        assert t.fully_in_view and t.borders_norm is not None
+        g_small, g_down = (cv2.cvtColor(im, cv2.COLOR_BGR2GRAY).astype(np.float32)
+                           for im in (res.image, down))
+        for i in range(2):
+            off = _edge_offset(g_small, small, t.lines_norm[i], t.borders_norm[i])
+            off_4x = _edge_offset(g_down, small, t.lines_norm[i], t.borders_norm[i])
+            # measured: |off| <= 0.15 px, |off - off_4x| <= 0.02 px; the image shifted by half
+            # a pixel (a pixel-centre slip) gives up to 0.9 px
+            assert abs(off) < 0.25, (floor, h, i, off)
+            assert abs(off_4x) < 0.25, (floor, h, i, off_4x)
+            assert abs(off - off_4x) < 0.1, (floor, h, i, off, off_4x)
