@@ -12,6 +12,8 @@ Pure numpy; no function mutates its arguments.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
@@ -36,9 +38,18 @@ def as_vec3(x: ArrayLike, name: str = "vector") -> Vec3:
     v = np.asarray(x, dtype=float).reshape(-1)
     if v.shape != (3,):
         raise GeometryError(f"{name} must have 3 components, got shape {np.shape(x)}")
-    if not np.all(np.isfinite(v)):
+    if not np.isfinite(v).all():
         raise GeometryError(f"{name} has non-finite components: {v}")
     return v.copy()
+
+
+def norm(v: NDArray[np.float64]) -> float:
+    """Euclidean norm ``√(v·v)`` of a 1-D float array.
+
+    The value ``np.linalg.norm(v)`` gives (it computes ``sqrt(v.dot(v))`` too, bit for bit),
+    without its Python-level dispatch: this is on the control loops' per-tick path.
+    """
+    return math.sqrt(float(v.dot(v)))
 
 
 def skew(u: ArrayLike) -> Mat3:
@@ -68,7 +79,7 @@ def proj(x: ArrayLike) -> Mat3:
 def unit(x: ArrayLike, name: str = "vector", eps: float = 1e-12) -> Vec3:
     """Return ``x / |x|``; raise :class:`GeometryError` when ``|x| <= eps``."""
     v = as_vec3(x, name)
-    n = float(np.linalg.norm(v))
+    n = norm(v)
     if n <= eps:
         raise GeometryError(f"{name} has (near) zero norm {n:.3g}; its direction is undefined")
     return v / n
@@ -109,10 +120,10 @@ def R_to_euler(R: ArrayLike) -> Vec3:
 def quat_to_R(q: ArrayLike) -> Mat3:
     """Rotation matrix of a quaternion ``(x, y, z, w)``; the quaternion is normalised first."""
     v = np.asarray(q, dtype=float).reshape(4)
-    n = float(np.linalg.norm(v))
+    n = float(np.sqrt(v.dot(v)))  # = np.linalg.norm(v); nan for a non-finite v
     if not np.isfinite(n) or n < 1e-9:
         raise GeometryError(f"quaternion {v} is not a rotation (norm {n:.3g})")
-    x, y, z, w = v / n
+    x, y, z, w = (v / n).tolist()  # Python floats: the same IEEE products, less overhead
     return np.array(
         [
             [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
@@ -169,7 +180,7 @@ def reorthonormalize(R: ArrayLike) -> Mat3:
 def so3_exp(w: ArrayLike) -> Mat3:
     """Rodrigues' formula: ``exp(w_×)`` for a rotation vector ``w`` [rad]."""
     v = np.asarray(w, dtype=float).reshape(3)
-    th = float(np.linalg.norm(v))
+    th = norm(v)
     K = skew(v)
     if th < 1e-8:
         return np.eye(3) + K + 0.5 * K @ K

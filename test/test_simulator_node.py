@@ -60,7 +60,9 @@ def _serve_until_exit(proc, ex, node, ctx) -> None:
 def _run_lockstep_probe(ros_env, tmp_path, node, ctx, on_image, on_imu, *params) -> None:
     """The probe ``node`` answers the simulator's images (``on_image``) and IMU samples
     (``on_imu``; a second IMU subscriber stands for the other control loop the simulator waits
-    for); the simulator runs in lockstep with ``params`` until it ends, with status 0."""
+    for); the simulator runs in lockstep with ``params`` until it ends, with status 0. The
+    camera is rendered in the simulator's process (``render_process`` false) unless ``params``
+    say otherwise: the probes time their answers by the IMU samples around each image."""
     from rclpy.executors import SingleThreadedExecutor
     from sensor_msgs.msg import Image, Imu
 
@@ -71,7 +73,8 @@ def _run_lockstep_probe(ros_env, tmp_path, node, ctx, on_image, on_imu, *params)
     node.create_subscription(Imu, "/imu/data", lambda m: None, RELIABLE_SENSOR_QOS)
     ex = SingleThreadedExecutor(context=ctx)
     ex.add_node(node)
-    proc = _start(ros_env, tmp_path, "-p", "mode:=lockstep", *params)
+    proc = _start(ros_env, tmp_path, "-p", "mode:=lockstep", "-p", "render_process:=false",
+                  *params)
     _serve_until_exit(proc, ex, node, ctx)
 
 
@@ -208,7 +211,12 @@ def test_lockstep_waits_for_each_answer_and_records_the_wrench(ros_env, tmp_path
     assert len(rec["t"]) == 101  # 50 Hz over [0, 2] s
     expected_fz = 73.5 + (rec["t"] / 0.02).round() % 7
     assert (rec["F_z"] == expected_fz).all()
-    assert (rec["detected"] == 0.0).all()
+    # the record shows the borders the lockstep waited for: none before the first image's
+    # (awaited camera_latency_s = 0.05 s after it, scenario_pool.yaml), the probe's empty
+    # polygons after
+    early = rec["t"] < 0.05
+    assert np.isnan(rec["detected"][early]).all() and early.sum() == 3
+    assert (rec["detected"][~early] == 0.0).all()
     assert len(ticks) == 101
     # every IMU sample once, in order (those between ticks go out with the next step's)
     assert imu_stamps == [k * 10_000_000 for k in range(201)]
@@ -350,3 +358,58 @@ def test_lockstep_camera_latency_waits_for_borders_only_after_it(ros_env, tmp_pa
     assert early == []
     # every image answered but the last (its latency reaches past the end of the run)
     assert len(answered) == 7 and answered == sorted(answered)
+
+
+@pytest.mark.parametrize("latency", ["0.0", "0.05"])
+def test_render_process_gives_the_same_images_and_record(ros_env, tmp_path, monkeypatch,
+                                                         latency):
+    """``render_process: true`` (the camera rendered in a child process, beside the loop): the
+    images, their stamps and the run record are those of the in-process renderer, with and
+    without a camera latency (the frame of a step may go out steps later, but before the
+    lockstep waits for its borders)."""
+    for k in ("ROS_AUTOMATIC_DISCOVERY_RANGE", "ROS_DOMAIN_ID"):
+        monkeypatch.setenv(k, ros_env[k])
+    import hashlib
+
+    import rclpy
+    from geometry_msgs.msg import PolygonStamped, TwistStamped, WrenchStamped
+
+    from pipeline_servo.nodes.common import COMMAND_QOS, stamp_to_ns
+
+    runs = []
+    for render_process in ("false", "true"):
+        out = tmp_path / render_process
+        out.mkdir()
+        ctx = rclpy.Context()
+        rclpy.init(context=ctx, domain_id=int(ros_env["ROS_DOMAIN_ID"]))
+        node = rclpy.create_node("render_probe", context=ctx)
+        pub_b = node.create_publisher(PolygonStamped, "/pipeline/borders", COMMAND_QOS)
+        pub_w = node.create_publisher(WrenchStamped, "/control/wrench", COMMAND_QOS)
+        node.create_publisher(TwistStamped, "/servo/velocity_ref", COMMAND_QOS)
+        images: dict[int, str] = {}
+
+        def on_image(m, images=images, pub_b=pub_b):
+            images[stamp_to_ns(m.header.stamp)] = hashlib.sha256(bytes(m.data)).hexdigest()
+            pub_b.publish(PolygonStamped(header=m.header))
+
+        def on_imu(m, pub_w=pub_w):
+            if stamp_to_ns(m.header.stamp) % 20_000_000 == 0:
+                w = WrenchStamped(header=m.header)
+                w.wrench.force.z = 70.0 + stamp_to_ns(m.header.stamp) * 1e-9
+                pub_w.publish(w)
+
+        _run_lockstep_probe(ros_env, out, node, ctx, on_image, on_imu, "-p", "duration_s:=1.5",
+                            "-p", "wait_for_peers_s:=20.0", "-p", "lockstep_timeout_s:=5.0",
+                            "-p", f"camera_latency_s:={latency}",
+                            "-p", f"render_process:={render_process}")
+        summary = json.loads((out / "sim.json").read_text())
+        assert summary["ok"] and summary["lockstep_timeouts"] == 0
+        runs.append((images, (out / "run.csv").read_bytes(), summary))
+    (img_a, rec_a, sum_a), (img_b, rec_b, sum_b) = runs
+    # 7 Hz, each frame at the first 100 Hz step at or after its nominal time
+    assert sorted(img_a) == [-(-round(k * 1e9 / 7.0) // 10_000_000) * 10_000_000
+                             for k in range(11)]
+    assert img_b == img_a  # same frames, same stamps, same bytes
+    assert rec_b == rec_a
+    assert sum_a["images"] == sum_b["images"] == 11
+    assert "camera_frames_unpublished_at_end" not in sum_b["counters"]

@@ -29,7 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from pipeline_servo.geometry import E1, R_BODY_FROM_OPTICAL_DOWN, Mat3, Vec3, proj, so3_exp
+from pipeline_servo.geometry import E1, R_BODY_FROM_OPTICAL_DOWN, Mat3, Vec3, norm, proj, so3_exp
 
 BorderPoints = NDArray[np.float64]
 """Shape (2, 2, 3): ``[border i][point j] = y_i^j``, normalized optical coordinates (x, y, 1)."""
@@ -75,7 +75,7 @@ def _finite(x: ArrayLike, shape: tuple[int, ...], name: str) -> NDArray[np.float
             a = a.reshape(shape)
         except ValueError as exc:
             raise FeatureError(f"{name} must have shape {shape}, got {a.shape}") from exc
-    if not np.all(np.isfinite(a)):
+    if not np.isfinite(a).all():
         raise FeatureError(f"{name} has non-finite entries")
     return a.copy()
 
@@ -115,7 +115,7 @@ def features_from_borders(
     if not (0.0 < min_point_separation <= 0.1 and 0.0 < min_plane_angle <= 0.1):
         raise FeatureError("min_point_separation and min_plane_angle must lie in (0, 0.1]")
     z = pts[:, :, 2]
-    if np.any(z <= DEFAULT_MIN_DEPTH):
+    if (z <= DEFAULT_MIN_DEPTH).any():
         raise FeatureError(f"border point behind the camera (optical z = {z.min():.3g} <= 0)")
     pts = pts / z[:, :, None]
     y = pts @ R.T  # rotate every point into C: y_C = R y_opt
@@ -175,4 +175,4 @@ def propagate_features(
         raise FeatureError(f"dt must be finite and non-negative, got {dt}")
     Rm: Mat3 = so3_exp(-float(dt) * w)
     U_new = Rm @ Uv
-    return U_new / np.linalg.norm(U_new), Rm @ qv
+    return U_new / norm(U_new), Rm @ qv

@@ -57,7 +57,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from pipeline_servo.control.outer_loop import Reference
-from pipeline_servo.geometry import Mat3, Vec3, cross
+from pipeline_servo.geometry import Mat3, Vec3, cross, norm
 from pipeline_servo.model import VehicleModel
 
 
@@ -67,11 +67,11 @@ class InnerLoopError(ValueError):
 
 def _diag3(x: Any, name: str, positive: bool) -> tuple[float, float, float]:
     a = np.asarray(x, dtype=float).reshape(-1)
-    if a.shape != (3,) or not np.all(np.isfinite(a)):
+    if a.shape != (3,) or not np.isfinite(a).all():
         raise ValueError(f"{name} must be 3 finite numbers, got {x!r}")
-    if positive and np.any(a <= 0.0):
+    if positive and (a <= 0.0).any():
         raise ValueError(f"{name} must be positive, got {a.tolist()}")
-    if np.any(a < 0.0):
+    if (a < 0.0).any():
         raise ValueError(f"{name} must be non-negative, got {a.tolist()}")
     return (float(a[0]), float(a[1]), float(a[2]))
 
@@ -80,7 +80,7 @@ def _vec(x: ArrayLike, name: str) -> Vec3:
     a = np.asarray(x, dtype=float).reshape(-1)
     if a.shape != (3,):
         raise InnerLoopError(f"{name} must have 3 components, got {a.size}")
-    if not np.all(np.isfinite(a)):
+    if not np.isfinite(a).all():
         raise InnerLoopError(f"{name} has non-finite components: {a}")
     return a.copy()
 
@@ -206,8 +206,8 @@ def _wrench_components(
     Vt, Wt = Vv - V_r, Wv - W_r
     Pt_t = M @ Vt + D.T @ Wt
     F_r, G_r = _feedforward(terms, ref)
-    F_dr = -(model.D_Vl + np.linalg.norm(Vv) * model.D_Vq) @ V_r  # (25)
-    G_dr = -(model.D_Omega_l + np.linalg.norm(Wv) * model.D_Omega_q) @ W_r
+    F_dr = -(model.D_Vl + norm(Vv) * model.D_Vq) @ V_r  # (25)
+    G_dr = -(model.D_Omega_l + norm(Wv) * model.D_Omega_q) @ W_r
     F_c = (
         -np.asarray(gains.K_V) * Vt
         - np.asarray(gains.K_iV) * state.z_V
@@ -264,7 +264,7 @@ def _limits(x: ArrayLike | None, name: str) -> Vec3 | None:
     if x is None:
         return None
     a = np.asarray(x, dtype=float).reshape(-1)
-    if a.shape != (3,) or np.any(np.isnan(a)) or np.any(a <= 0.0):
+    if a.shape != (3,) or np.isnan(a).any() or (a <= 0.0).any():
         raise ValueError(f"{name} must be 3 positive numbers (inf = no limit), got {x!r}")
     return a
 

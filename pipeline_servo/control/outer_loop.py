@@ -38,7 +38,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from pipeline_servo.control.features import FeatureError, delta1
-from pipeline_servo.geometry import E1, E2, Vec3, cross
+from pipeline_servo.geometry import E1, E2, Vec3, cross, norm
 
 Vec2 = NDArray[np.float64]
 """Shape (2,)."""
@@ -48,7 +48,7 @@ def _tuple(x: Any, n: int, name: str) -> tuple[float, ...]:
     a = np.asarray(x, dtype=float).reshape(-1)
     if a.shape != (n,):
         raise ValueError(f"{name} must have {n} components, got {a.size}")
-    if not np.all(np.isfinite(a)):
+    if not np.isfinite(a).all():
         raise ValueError(f"{name} has non-finite components")
     return tuple(float(v) for v in a)
 
@@ -168,7 +168,7 @@ def _vec(x: ArrayLike, n: int, name: str) -> NDArray[np.float64]:
     a = np.asarray(x, dtype=float).reshape(-1)
     if a.shape != (n,):
         raise FeatureError(f"{name} must have {n} components, got {a.size}")
-    if not np.all(np.isfinite(a)):
+    if not np.isfinite(a).all():
         raise FeatureError(f"{name} has non-finite components")
     return a.copy()
 
@@ -202,9 +202,9 @@ def compute_reference(
         FeatureError: non-finite or wrongly shaped input, ``|U|`` or ``|g_b|`` (near) zero.
     """
     Uv = _vec(U, 3, "U")
-    nU = float(np.linalg.norm(Uv))
+    nU = norm(Uv)
     gv = _vec(g_b, 3, "g_b")
-    ng = float(np.linalg.norm(gv))
+    ng = norm(gv)
     if nU < 1e-9 or ng < 1e-9:
         raise FeatureError("U and g_b must be non-zero")
     Uv, gv = Uv / nU, gv / ng

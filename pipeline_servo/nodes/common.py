@@ -62,7 +62,7 @@ from rclpy.signals import SignalHandlerGuardCondition
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image, Imu
 from std_msgs.msg import Header
 
-from pipeline_servo.geometry import E3, GeometryError, Mat3, Vec3, quat_to_R
+from pipeline_servo.geometry import GeometryError, Mat3, Vec3, quat_to_R
 from pipeline_servo.nodes import cdr
 
 BorderArray = NDArray[np.float64]
@@ -131,14 +131,14 @@ def make_header(stamp_ns: int, frame_id: str) -> Header:
 
 def _finite3(v: Vector3 | Point32 | Any, what: str) -> Vec3:
     a = np.array([v.x, v.y, v.z], dtype=float)
-    if not np.all(np.isfinite(a)):
+    if not np.isfinite(a).all():
         raise MessageError(f"{what} has non-finite components: {a}")
     return a
 
 
 def _finite_seq3(v: Sequence[float], what: str) -> Vec3:
     a = np.array(v, dtype=float)
-    if not np.all(np.isfinite(a)):
+    if not np.isfinite(a).all():
         raise MessageError(f"{what} has non-finite components: {a}")
     return a
 
@@ -212,7 +212,7 @@ def imu_from_msg(msg: Imu | bytes) -> ImuSample:
     except GeometryError as e:
         raise MessageError(f"IMU orientation: {e}") from e
     Omega = _finite_seq3(rate, "IMU angular_velocity")
-    return ImuSample(stamp, R, R.T @ E3, Omega)
+    return ImuSample(stamp, R, R[2].copy(), Omega)  # Rᵀ e3 is the third row of R
 
 
 def imu_msg(
@@ -285,7 +285,7 @@ def borders_from_polygon(msg: PolygonStamped, z_tol: float = 1e-3) -> BorderArra
     if len(pts) != 4:
         raise MessageError(f"borders polygon must have 0 or 4 points, got {len(pts)}")
     a = np.array([[p.x, p.y, p.z] for p in pts], dtype=float)
-    if not np.all(np.isfinite(a)):
+    if not np.isfinite(a).all():
         raise MessageError("borders polygon has non-finite coordinates")
     if np.max(np.abs(a[:, 2] - 1.0)) > z_tol:
         raise MessageError(f"borders polygon points must have z = 1, got z = {a[:, 2]}")
@@ -299,7 +299,7 @@ def polygon_from_borders(header: Header, borders: ArrayLike | None) -> PolygonSt
     if borders is None:
         return m
     a = np.asarray(borders, dtype=float)
-    if a.shape != (2, 2, 3) or not np.all(np.isfinite(a)):
+    if a.shape != (2, 2, 3) or not np.isfinite(a).all():
         raise MessageError(f"borders must be finite with shape (2, 2, 3), got {a.shape}")
     m.polygon.points = [
         Point32(x=float(p[0]), y=float(p[1]), z=float(p[2])) for p in a.reshape(4, 3)
@@ -371,8 +371,8 @@ def stamped_vectors(msg: Any, msg_type: type) -> tuple[int, NDArray[np.float64]]
 def _two_vectors(msg: Any, msg_type: type, what: str) -> tuple[int, Vec3, Vec3]:
     names = _VECTOR_LAYOUT[msg_type][1]
     t, v = stamped_vectors(msg, msg_type)
-    if not np.all(np.isfinite(v)):
-        bad = names[0] if not np.all(np.isfinite(v[0:3])) else names[1]
+    if not np.isfinite(v).all():
+        bad = names[0] if not np.isfinite(v[0:3]).all() else names[1]
         part = v[0:3] if bad == names[0] else v[3:6]
         raise MessageError(f"{what} {bad} has non-finite components: {part}")
     return t, v[0:3], v[3:6]
@@ -674,12 +674,16 @@ class Diagnostics:
     def _now_s(self) -> float:
         return self._node.get_clock().now().nanoseconds * 1e-9
 
-    def tick(self, name: str) -> None:
-        """Record one arrival on input ``name``."""
+    def tick(self, name: str, now_ns: int | None = None) -> None:
+        """Record one arrival on input ``name``.
+
+        ``now_ns``: the node clock's reading [ns] (read here when ``None``; a caller that reads
+        the clock anyway passes its reading).
+        """
         meter = self._rates.get(name)
         if meter is None:
             meter = self._rates[name] = RateMeter()
-        meter.tick(self._now_s())
+        meter.tick(self._now_s() if now_ns is None else now_ns * 1e-9)
 
     def set(self, key: str, value: Any) -> None:
         """Report ``key = value`` (converted with ``str`` when the array is built).
@@ -830,6 +834,14 @@ class MessagePump:
     does): polling every subscription and the node's six parameter services after each
     wake-up cost more than the callbacks of a lockstep tick.
 
+    Quiet subscriptions: the subscriptions in the node's ``quiet_subscriptions`` set (an
+    attribute the node may define and change at any time) are left out of the wait: their
+    messages do not wake the loop and the pump does not take them; the node takes them itself
+    (:func:`take_waiting`) when it needs them — the inner loop's references, which it needs only
+    at its next IMU tick. A node that uses it must also drain them at a bounded period (a
+    watchdog timer), so that none is lost to the subscription's history depth. (rclpy's executor,
+    the fallback of :func:`run_node`, ignores the set and takes them as they come.)
+
     The SIGINT/SIGTERM guard condition wakes it up; :meth:`spin` returns when the context is
     shut down. Not covered (unused by these nodes): clients, waitables (QoS event handlers:
     their default callbacks only log), callback groups, coroutines.
@@ -950,8 +962,10 @@ class MessagePump:
         # the callbacks of what it reported ready
         ws = self._ws
         ws.clear_entities()
+        quiet = getattr(self._node, "quiet_subscriptions", None)
         for sub in self._subs:
-            ws.add_subscription(sub.handle)
+            if not quiet or sub not in quiet:
+                ws.add_subscription(sub.handle)
         for tmr in self._timers:
             ws.add_timer(tmr.handle)
         for srv in self._services:

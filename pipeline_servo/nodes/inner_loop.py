@@ -250,6 +250,12 @@ class InnerLoopNode(Node):
                                                  self._on_vel, COMMAND_QOS, raw=True)
         self._acc_sub = self.create_subscription(AccelStamped, "/servo/accel_ref", self._on_acc,
                                                  COMMAND_QOS, raw=True)
+        # trigger imu: the references are needed only at the next IMU tick, which takes them
+        # (take_waiting): they do not wake the event loop (MessagePump's quiet subscriptions),
+        # except while a tick waits for them; the watchdog drains them at rate_hz otherwise
+        self._ref_subs = {self._vel_sub, self._acc_sub}
+        self.quiet_subscriptions: set[Any] = set()
+        self._set_tick_pending(None)
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         # wall-clock timer of the IMU wait: running only while a reference waits
         self._wait_timer = self.create_timer(0.02, self._on_wait_timer, clock=self._steady)
@@ -278,6 +284,7 @@ class InnerLoopNode(Node):
         self._last_pair_stamp: int | None = None
         self._prev_tick: int | None = None
         self._tick_pending: tuple[int, int, int] | None = None
+        self._set_tick_pending(None)
 
     def _time_jump(self, what: str, back_ns: int) -> None:
         self.counters.inc("time_jumps_back")
@@ -296,7 +303,8 @@ class InnerLoopNode(Node):
         return self.get_clock().now().nanoseconds
 
     def _on_imu(self, msg: Imu | bytes) -> None:
-        self.diag.tick("imu")
+        now_ns = self._now_ns()
+        self.diag.tick("imu", now_ns)
         try:
             s = imu_from_msg(msg)
         except MessageError as e:
@@ -309,7 +317,7 @@ class InnerLoopNode(Node):
                 return
             self._time_jump("IMU", self._imu[-1].stamp_ns - s.stamp_ns)
         self._imu.append(s)
-        self._imu_clock_ns = self._now_ns()
+        self._imu_clock_ns = now_ns
         if self._grid is not None:
             if self._grid.due(s.stamp_ns):
                 self._imu_tick(s.stamp_ns)
@@ -382,7 +390,7 @@ class InnerLoopNode(Node):
                 del self._refs[old]
             tp = self._tick_pending
             if tp is not None and stamp >= tp[1]:
-                self._tick_pending = None
+                self._set_tick_pending(None)
                 self._compute(tp[0], ref)
             return
         if not self._imu or self._imu[-1].stamp_ns < stamp:
@@ -405,14 +413,21 @@ class InnerLoopNode(Node):
         elif prev in self._refs:
             self._compute(t, self._refs[prev])
         else:
-            self._tick_pending = (t, prev, self._steady.now().nanoseconds)
+            self._set_tick_pending((t, prev, self._steady.now().nanoseconds))
             self._wait_timer.reset()
+
+    def _set_tick_pending(self, pending: tuple[int, int, int] | None) -> None:
+        """Set the tick waiting for its references; they wake the loop only while one waits."""
+        self._tick_pending = pending
+        subs = getattr(self, "_ref_subs", None)  # None while __init__ builds the node
+        if subs is not None and self._grid is not None:
+            self.quiet_subscriptions = set() if pending is not None else set(subs)
 
     def _serve_late_tick(self) -> None:
         """A tick whose references did not come: the newest references kept, else a hold."""
         assert self._tick_pending is not None
         t, need, _ = self._tick_pending
-        self._tick_pending = None
+        self._set_tick_pending(None)
         self.counters.inc("reference_match_timeouts")
         self.get_logger().warning(
             f"no references stamped {need * 1e-9:.3f} s for the tick at {t * 1e-9:.3f} s: "
@@ -522,6 +537,9 @@ class InnerLoopNode(Node):
             return Wrench(F_c=np.zeros(3), Gamma_c=np.zeros(3)), self._state
 
     def _on_watchdog(self) -> None:
+        if self.quiet_subscriptions:  # references that did not wake the loop: take them now
+            take_waiting(self._vel_sub)
+            take_waiting(self._acc_sub)
         now = self._now_ns()
         if now <= 0:
             return  # sim time not started yet
@@ -545,7 +563,7 @@ class InnerLoopNode(Node):
 
     def _publish(self, stamp: int, w: Wrench) -> None:
         F, G = np.asarray(w.F_c, dtype=float), np.asarray(w.Gamma_c, dtype=float)
-        if not (np.all(np.isfinite(F)) and np.all(np.isfinite(G))):
+        if not (np.isfinite(F).all() and np.isfinite(G).all()):
             self.counters.inc("non_finite_wrench")
             self.get_logger().error("non-finite wrench replaced by zero",
                                     throttle_duration_sec=5.0)

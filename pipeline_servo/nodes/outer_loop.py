@@ -355,7 +355,8 @@ class OuterLoopNode(Node):
             self._tick(imu)
 
     def _on_imu(self, msg: Imu | bytes) -> None:
-        self.diag.tick("imu")
+        now_ns = self.get_clock().now().nanoseconds
+        self.diag.tick("imu", now_ns)
         try:
             imu = imu_from_msg(msg)
         except MessageError as e:
@@ -370,7 +371,7 @@ class OuterLoopNode(Node):
                 " s (clock reset?): controller state reset")
             self._reset_state()
         self._last_imu = imu
-        self._last_imu_ns_clock = self.get_clock().now().nanoseconds
+        self._last_imu_ns_clock = now_ns
         if self._mode == MODE_NO_IMU:
             self._set_mode(MODE_WAITING if self._last_valid_ns is None else MODE_HOLD,
                            "IMU back")
@@ -557,7 +558,7 @@ class OuterLoopNode(Node):
     def _publish(self, stamp_ns: int, ref: Reference, U: Vec3, q: Vec3, d1: Vec3) -> None:
         fid = self._values["frame_id"]
         vals = np.concatenate([ref.V_r, ref.Omega_r, ref.dV_r, ref.dOmega_r])
-        if not np.all(np.isfinite(vals)):
+        if not np.isfinite(vals).all():
             self.counters.inc("non_finite_references")
             self.get_logger().error("non-finite reference replaced by zero",
                                     throttle_duration_sec=5.0)

@@ -111,6 +111,7 @@ from pipeline_servo.nodes.common import (
 )
 from pipeline_servo.sim import dynamics, thrusters
 from pipeline_servo.sim.pipe_geometry import Pipeline, desired_distance, lateral_and_height_errors
+from pipeline_servo.sim.render_process import RenderProcess, RenderProcessError
 from pipeline_servo.sim.sensors import (
     NS_PER_S,
     Dvl,
@@ -192,6 +193,11 @@ PARAMS: tuple[ParamSpec, ...] = (
     # --- camera
     ParamSpec("image_transport", "raw", "raw: /camera/image_raw bgr8; compressed: "
               "/camera/image_raw/compressed jpeg", read_only=True, choices=("raw", "compressed")),
+    ParamSpec("render_process", False, "render the camera in a child process "
+              "(sim.render_process), beside the loop: same images; the frame of step t is "
+              "published once it is back, at the latest before the simulation waits for its "
+              "borders (with camera_latency_s > 0 the rendering overlaps the control ticks)",
+              read_only=True),
     ParamSpec("jpeg_quality", 90, "JPEG quality of the compressed transport", (1, 100),
               read_only=True),
     ParamSpec("camera_width", 640, "image width [px]", (32, 4096), read_only=True),
@@ -297,10 +303,10 @@ def _validate(v: dict[str, Any]) -> str | None:
     return None
 
 
-def _make_renderer(v: dict[str, Any], pipe: Pipeline) -> tuple[Any, Any]:
-    """The camera model and the renderer from the node parameters (``vision`` package)."""
+def _renderer_args(v: dict[str, Any], pipe: Pipeline) -> tuple[Any, Any]:
+    """The camera model and the scene of the renderer from the node parameters (``vision``)."""
     from pipeline_servo.vision.camera import CameraModel
-    from pipeline_servo.vision.render import Renderer, SceneParams
+    from pipeline_servo.vision.render import SceneParams
 
     camera = CameraModel.default(
         width=int(v["camera_width"]), height=int(v["camera_height"]),
@@ -310,7 +316,7 @@ def _make_renderer(v: dict[str, Any], pipe: Pipeline) -> tuple[Any, Any]:
     )
     scene = SceneParams(floor=v["floor_texture"], turbidity=float(v["turbidity"]),
                         noise_sigma=float(v["image_noise_std"]), seed=int(v["seed"]))
-    return camera, Renderer(camera, scene, pipe)
+    return camera, scene
 
 
 class SimulatorNode(Node):
@@ -357,7 +363,21 @@ class SimulatorNode(Node):
             V=np.asarray(v["initial_velocity"], float),
             Omega=np.asarray(v["initial_omega"], float),
         )
-        self.camera, self.renderer = _make_renderer(v, self.pipe)
+        self.camera, scene = _renderer_args(v, self.pipe)
+        self.renderer: Any = None
+        self.render_proc: RenderProcess | None = None
+        if v["render_process"]:
+            try:
+                self.render_proc = RenderProcess(self.camera, scene, self.pipe)
+            except RenderProcessError as e:
+                self.counters.inc("render_process_failed")
+                self.get_logger().warning(f"render process not started ({e}): rendering in "
+                                          "this process instead (same images, slower)")
+        if self.render_proc is None:
+            from pipeline_servo.vision.render import Renderer
+
+            self.renderer = Renderer(self.camera, scene, self.pipe)
+        self._frames_out: deque[int] = deque()  # stamps of frames in the render process [ns]
         self.dt_ns = round(NS_PER_S / float(v["physics_rate_hz"]))
         self.lockstep = v["mode"] == "lockstep"
         self.dvl_lead_s = float(v["dvl_lead_s"])
@@ -389,6 +409,11 @@ class SimulatorNode(Node):
         # --- what came back
         self.borders_stamp = -1
         self.borders_detected = False
+        self._detected_at: dict[int, bool] = {}  # lockstep: borders not yet waited for, by stamp
+        # what the record's "detected" column shows: in lockstep the borders of the last image
+        # the loop waited for (whatever else arrived meanwhile, so the record is deterministic),
+        # in realtime the latest borders received; None before any
+        self._record_detected: bool | None = None
         self.borders_received = 0
         self.borders_nonempty = 0
         self.wrench_stamp = -1
@@ -404,7 +429,7 @@ class SimulatorNode(Node):
         self.k = 0
         self.timing = {"render_s": 0.0, "physics_s": 0.0, "wait_borders_s": 0.0,
                        "wait_wrench_s": 0.0, "publish_image_s": 0.0, "publish_s": 0.0,
-                       "publish_cpu_s": 0.0, "record_s": 0.0}
+                       "publish_cpu_s": 0.0, "record_s": 0.0, "render_wait_s": 0.0}
         self._imu_wall: dict[int, float] = {}  # IMU stamp → wall time of its publication
         self._imu_held: bytes | None = None  # lockstep: IMU sample of a step without a tick
         self.camera_latency_ns = round(float(self.v["camera_latency_s"]) * NS_PER_S)
@@ -431,9 +456,14 @@ class SimulatorNode(Node):
         self.borders_received += 1
         detected = len(msg.polygon.points) == 4
         self.borders_nonempty += int(detected)
-        if stamp >= self.borders_stamp:
+        newest = stamp >= self.borders_stamp
+        if newest:
             self.borders_stamp = stamp
             self.borders_detected = detected
+        if self.lockstep:
+            self._detected_at[stamp] = detected
+        elif newest:
+            self._record_detected = detected
         self.diag.tick("borders")
 
     def _on_wrench(self, msg: WrenchStamped | bytes) -> None:
@@ -544,6 +574,10 @@ class SimulatorNode(Node):
             if not self.context.ok():
                 return False
         self.consecutive_timeouts = 0
+        if what == "borders":
+            self._record_detected = self._detected_at.get(t_ns, self.borders_detected)
+            for s in [s for s in self._detected_at if s <= t_ns]:
+                del self._detected_at[s]
         if what == "wrench" and self.servo_expected:
             self._wait_servo(pump, t_ns)
         self.timing[f"wait_{what}_s"] += time.monotonic() - t0
@@ -568,13 +602,47 @@ class SimulatorNode(Node):
             pump.pump(remaining)
 
     # ------------------------------------------------------------------ publishing
-    def _publish_camera(self, t_ns: int) -> None:
-        t0 = time.monotonic()
+    def _camera_frame(self, t_ns: int) -> None:
+        """The frame of step ``t_ns``: rendered and published now, or sent to the render process."""
         st = self.state
+        if self.render_proc is not None:
+            try:
+                self.render_proc.submit(st.p, st.R, t_ns * 1e-9)
+            except RenderProcessError as e:
+                raise SimulatorError(str(e)) from e
+            self._frames_out.append(t_ns)
+            return
+        t0 = time.monotonic()
         try:
             result = self.renderer.render(np.asarray(st.p), np.asarray(st.R), t_ns * 1e-9)
         except Exception as e:  # a renderer failure must end the run cleanly
             raise SimulatorError(f"renderer failed at t = {t_ns * 1e-9:.3f} s: {e}") from e
+        self.timing["render_s"] += time.monotonic() - t0
+        self._publish_image(t_ns, result)
+
+    def _frames_back(self, through_ns: int | None = None) -> None:
+        """Publish the render process's frames that are back; wait for those up to ``through_ns``.
+
+        ``through_ns`` is the stamp of a frame whose borders the lockstep is about to wait for:
+        its image must be out first. ``None``: publish only what is back, never wait.
+        """
+        proc = self.render_proc
+        while self._frames_out:
+            stamp = self._frames_out[0]
+            must = through_ns is not None and stamp <= through_ns
+            if not must and not proc.ready():
+                return
+            t0 = time.monotonic()
+            try:
+                frame = proc.take(timeout_s=float(self.v["lockstep_timeout_s"]))
+            except RenderProcessError as e:
+                raise SimulatorError(str(e)) from e
+            self._frames_out.popleft()
+            self.timing["render_wait_s"] += time.monotonic() - t0
+            self.timing["render_s"] += frame.render_s
+            self._publish_image(stamp, frame.result)
+
+    def _publish_image(self, t_ns: int, result: Any) -> None:
         t1 = time.monotonic()
         header = make_header(t_ns, self.v["camera_frame"])
         if self.v["image_transport"] == "raw":
@@ -588,7 +656,6 @@ class SimulatorNode(Node):
         self.images += 1
         if bool(getattr(result.truth, "in_view", True)):
             self.counters.inc("images_pipe_in_view")
-        self.timing["render_s"] += t1 - t0
         self.timing["publish_image_s"] += time.monotonic() - t1
 
     def _publish_sensors(self, t_ns: int, imu_due: bool, dvl_due: bool, gt_due: bool,
@@ -652,10 +719,10 @@ class SimulatorNode(Node):
         """
         self._ticks.append((t_ns, self.state, self.wrench_stamp >= 0, self.wrench,
                             {n: self.servo.get(n) for n in _SERVO_COLUMNS},
-                            self.borders_stamp >= 0, self.borders_detected))
+                            self._record_detected))
 
     def _row(self, tick: tuple[Any, ...]) -> list[float | None]:
-        t_ns, st, have_wrench, wrench, servo, have_borders, detected = tick
+        t_ns, st, have_wrench, wrench, servo, detected = tick
 
         def servo_at(name: str) -> list[float | None]:
             got = servo[name]
@@ -675,7 +742,7 @@ class SimulatorNode(Node):
         row += servo_at("delta1")
         row += (F.tolist() + G.tolist()) if have_wrench else [None] * 6
         row += servo_at("V_r") + servo_at("Omega_r")
-        row += [lat, hgt, (1.0 if detected else 0.0) if have_borders else None]
+        row += [lat, hgt, None if detected is None else (1.0 if detected else 0.0)]
         assert len(row) == len(RUN_COLUMNS)
         return row
 
@@ -707,15 +774,23 @@ class SimulatorNode(Node):
         k = 0
         while self.context.ok() and (n_steps is None or k <= n_steps):
             t_ns = k * self.dt_ns
-            pump.pump(0.0)
+            if not self.lockstep:
+                # realtime: take what came in; lockstep takes everything in its waits (each
+                # control tick's wrench wait runs all ready callbacks before and after it)
+                pump.pump(0.0)
             if cam.due(t_ns):
-                self._publish_camera(t_ns)
+                self._camera_frame(t_ns)
                 if self.lockstep:
                     self._borders_due.append((t_ns + self.camera_latency_ns, t_ns))
+            if self._frames_out:
+                self._frames_back()
             # lockstep: the borders of every image whose latency has elapsed are in before the
             # sensors of this step go out (camera_latency_s = 0: those of this step's image)
             while self._borders_due and self._borders_due[0][0] <= t_ns:
-                self._wait(pump, "borders", self._borders_due.popleft()[1])
+                image_ns = self._borders_due.popleft()[1]
+                if self._frames_out:
+                    self._frames_back(through_ns=image_ns)
+                self._wait(pump, "borders", image_ns)
             t0, c0 = time.monotonic(), time.thread_time()
             tick = ctrl.due(t_ns)
             self._publish_sensors(t_ns, imu.due(t_ns), dvl.due(t_ns), gt.due(t_ns),
@@ -761,10 +836,23 @@ class SimulatorNode(Node):
                 while lag > 0.0 and self.context.ok():
                     pump.pump(lag)
                     lag = self.wall_start + k * dt / speed - time.monotonic()
+        if self._frames_out and self.error is None and self.context.ok():
+            # frames still in the render process (the last ones of the run): out as well, as
+            # the in-process renderer would have published them
+            self._frames_back(through_ns=self._frames_out[-1])
         self.k = k
         self.wall_end = time.monotonic()
         self.cpu_end = time.process_time()
         self.finished = n_steps is not None and k >= n_steps and self.error is None
+        self.stop_render_process()
+
+    def stop_render_process(self) -> None:
+        """End the render process (idempotent); frames it still held are counted, not published."""
+        if self.render_proc is not None:
+            dropped = self.render_proc.close()
+            if dropped:
+                self.counters.inc("camera_frames_unpublished_at_end", dropped)
+            self._frames_out.clear()
 
     def _diagnostics(self, t_ns: int) -> None:
         """Publish ``/diagnostics`` (once per simulated second; the loop has no timers)."""
@@ -835,6 +923,7 @@ class SimulatorNode(Node):
         if self._written:
             return
         self._written = True
+        self.stop_render_process()
         if self.v["record_csv"]:
             path = write_run_csv(self.v["record_csv"], self.rows)
             print(f"simulator: run record {path} ({len(self.rows)} rows)", file=sys.stderr)
@@ -897,6 +986,7 @@ def main(argv: list[str] | None = None) -> int:
             node.write_outputs()
     finally:
         if node is not None:
+            node.stop_render_process()
             try:
                 node.destroy_node()
             except Exception as e:  # shutting down: report, keep the exit status

@@ -59,7 +59,7 @@ def _vec3(x: ArrayLike, name: str) -> Vec3:
     v = np.array(x, dtype=float).reshape(-1)
     if v.shape != (3,):
         raise DynamicsError(f"{name} must have 3 components, got shape {np.shape(x)}")
-    if not np.all(np.isfinite(v)):
+    if not np.isfinite(v).all():
         raise DynamicsError(f"{name} has non-finite components: {v}")
     return v
 
@@ -91,7 +91,7 @@ class PlantState:
         for name in ("p", "V", "Omega"):
             object.__setattr__(self, name, _readonly(_vec3(getattr(self, name), name)))
         R = np.array(self.R, dtype=float)
-        if R.shape != (3, 3) or not np.all(np.isfinite(R)):
+        if R.shape != (3, 3) or not np.isfinite(R).all():
             raise DynamicsError(f"R must be a finite (3, 3) matrix, got shape {R.shape}")
         err = float(np.max(np.abs(R.T @ R - np.eye(3))))
         if err > 1e-6 or np.linalg.det(R) < 0.0:
@@ -236,7 +236,7 @@ class PlantConstants:
         """Precompute ``M_T``, ``M_T⁻¹`` (Eq. 1) and the restoring and damping coefficients."""
         for name in ("D_Vl", "D_Vq", "D_Omega_l", "D_Omega_q"):
             Dm = np.asarray(getattr(model, name))
-            if np.any(Dm - np.diag(np.diag(Dm)) != 0.0):
+            if (Dm - np.diag(np.diag(Dm)) != 0.0).any():
                 raise DynamicsError(f"{name} must be diagonal for the plant integrator")
         M_T = np.array(model.M_T)
 

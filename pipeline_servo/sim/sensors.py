@@ -38,7 +38,7 @@ class SensorError(ValueError):
 
 def _finite_vec3(x: ArrayLike, name: str) -> Vec3:
     v = np.asarray(x, dtype=float).reshape(-1)
-    if v.shape != (3,) or not np.all(np.isfinite(v)):
+    if v.shape != (3,) or not np.isfinite(v).all():
         raise SensorError(f"{name} must be 3 finite numbers, got {x!r}")
     return v
 
@@ -88,7 +88,7 @@ class ImuParams:
         _check_range("imu gyro_bias_walk_std", self.gyro_bias_walk_std, 0.0, 0.01)
         _check_range("imu attitude_noise_std", self.attitude_noise_std, 0.0, 0.2)
         b = _finite_vec3(self.gyro_bias, "imu gyro_bias")
-        if np.any(np.abs(b) > 0.1):
+        if (np.abs(b) > 0.1).any():
             raise SensorError(f"imu gyro_bias components must lie in [-0.1, 0.1], got {b}")
         object.__setattr__(self, "gyro_bias", tuple(float(v) for v in b))
 
@@ -142,7 +142,7 @@ class Imu:
         t = float(stamp_s)
         Rm = np.asarray(R, dtype=float).reshape(3, 3)
         w = _finite_vec3(Omega, "Omega")
-        if not (np.isfinite(t) and np.all(np.isfinite(Rm))):
+        if not (np.isfinite(t) and np.isfinite(Rm).all()):
             raise SensorError("IMU input (stamp or attitude) is not finite")
         if self._last_stamp is not None:
             dt = t - self._last_stamp
@@ -194,7 +194,7 @@ class DvlParams:
         _check_range("dvl latency_s", self.latency_s, 0.0, 2.0)
         _check_range("dvl dropout_prob", self.dropout_prob, 0.0, 0.999)
         b = _finite_vec3(self.bias, "dvl bias")
-        if np.any(np.abs(b) > 0.5):
+        if (np.abs(b) > 0.5).any():
             raise SensorError(f"dvl bias components must lie in [-0.5, 0.5], got {b}")
         object.__setattr__(self, "bias", tuple(float(v) for v in b))
 

@@ -57,7 +57,7 @@ def _arr(x: ArrayLike, n: int, name: str) -> NDArray[np.float64]:
     a = np.array(x, dtype=float).reshape(-1)
     if a.shape != (n,):
         raise ThrusterError(f"{name} must have {n} components, got shape {np.shape(x)}")
-    if not np.all(np.isfinite(a)):
+    if not np.isfinite(a).all():
         raise ThrusterError(f"{name} has non-finite components: {a}")
     return a
 
@@ -211,7 +211,7 @@ def step_thrusters(
     tau = config.time_constant
     a = 0.0 if tau == 0.0 else math.exp(-h / tau)
     thrust = t_sat + (np.asarray(state.thrust) - t_sat) * a
-    any_sat = bool(np.any(flags))
+    any_sat = bool(flags.any())
     return replace(
         state,
         thrust=thrust,
