@@ -1302,6 +1302,8 @@ def test_watchdog_follows_sim_time(ctx):
     "test_inner_loop_reference_waits_for_its_imu_sample",
     "test_inner_loop_imu_wait_times_out_and_uses_the_newest_sample",
     "test_inner_loop_watchdog_holds_without_references",
+    "test_inner_loop_trigger_imu_uses_the_previous_ticks_reference",
+    "test_inner_loop_trigger_imu_late_reference_times_out_to_the_newest",
     "test_watchdog_follows_sim_time",
     "test_line_detector_detects_the_rendered_pipe",
     "test_line_detector_publishes_diagnostics",
@@ -1415,3 +1417,72 @@ def test_message_pump_wake_on_waits_for_the_listed_subscriptions_only(ctx):
         pump.destroy()
         probe.destroy_node()
         node.destroy_node()
+
+
+def test_message_pump_quiet_subscriptions_do_not_wake_it(ctx):
+    """A subscription in the node's ``quiet_subscriptions``: its messages neither end a wait nor
+    are taken by the pump; the node takes them itself (``take_waiting``); once out of the set
+    it wakes the pump again."""
+    node = Node("pumped", context=ctx)
+    b: list[Any] = []
+    sub_b = node.create_subscription(TwistStamped, "/b", b.append, common.COMMAND_QOS)
+    node.quiet_subscriptions = {sub_b}
+    pump = common.MessagePump(node, timers=False, services=False)
+    probe = Node("probe", context=ctx)
+    pub_b = probe.create_publisher(TwistStamped, "/b", common.COMMAND_QOS)
+    try:
+        end = time.monotonic() + 5.0
+        while pub_b.get_subscription_count() < 1:
+            assert time.monotonic() < end
+            time.sleep(0.01)
+        time.sleep(0.1)
+        pub_b.publish(TwistStamped())
+        time.sleep(0.1)  # delivered
+        t0 = time.monotonic()
+        assert pump.pump(0.3) == 0
+        assert time.monotonic() - t0 >= 0.25 and b == []  # no wake-up, not taken
+        assert common.take_waiting(sub_b) == 1 and len(b) == 1
+        node.quiet_subscriptions = set()
+        pub_b.publish(TwistStamped())
+        end = time.monotonic() + 5.0
+        while len(b) < 2:
+            assert time.monotonic() < end
+            pump.pump(1.0)
+        assert time.monotonic() - t0 < 5.0
+    finally:
+        pump.destroy()
+        probe.destroy_node()
+        node.destroy_node()
+
+
+def test_inner_loop_trigger_imu_references_are_quiet_until_a_tick_waits(ctx, monkeypatch):
+    """trigger imu on the pump: references alone do not wake the loop (they are taken at the
+    next IMU tick), but they do while a tick waits for them; the watchdog drains them."""
+    monkeypatch.setattr(Rig, "pumped", True)
+    rig = _inner_rig(ctx, trigger="imu", imu_match_timeout_s=5.0, ref_timeout_s=60.0)
+    try:
+        node = rig.node
+        assert node.quiet_subscriptions == {node._vel_sub, node._acc_sub}
+        for tmr in node.timers:  # the watchdog (50 Hz wall clock here) is called by hand below
+            if tmr.callback == node._on_watchdog:
+                tmr.cancel()
+        out = rig.got["/control/wrench"]
+        t0 = 70 * SEC
+        R, W = np.eye(3), np.zeros(3)
+        rig.pub("/dvl/twist", dvl(t0, np.zeros(3)), common.SENSOR_QOS)
+        rig.pub("/imu/data", imu(t0, R, W), common.SENSOR_QOS)
+        rig.wait(lambda: len(out) >= 1)
+        rig.pub("/imu/data", imu(t0 + 20_000_000, R, W), common.SENSOR_QOS)  # waits for t0's
+        rig.wait(lambda: node._tick_pending is not None)
+        assert node.quiet_subscriptions == set()
+        send_ref(rig, t0, np.array([0.3, 0.0, 0.0]), np.zeros(3), np.zeros(3), np.zeros(3))
+        rig.wait(lambda: len(out) >= 2)  # the waiting tick woke on them
+        assert node.quiet_subscriptions == {node._vel_sub, node._acc_sub}
+        send_ref(rig, t0 + 20_000_000, np.array([0.3, 0.0, 0.0]), np.zeros(3), np.zeros(3),
+                 np.zeros(3))
+        rig.settle(0.2)
+        assert t0 + 20_000_000 not in node._refs  # quiet: not taken yet
+        node._on_watchdog()
+        assert t0 + 20_000_000 in node._refs  # drained by the watchdog
+    finally:
+        rig.close()
