@@ -140,3 +140,44 @@ def test_bad_input_to_the_packers() -> None:
         cdr.vectors_cdr(0, "b", [1.0, 2.0, 3.0], [1.0, 2.0, 3.0], [1.0, 2.0, 3.0])
     with pytest.raises(cdr.CdrError):
         cdr.imu_cdr(0, "b", [0.0, 0.0, 1.0], W)
+
+
+def _image_padding(frame: str, encoding: str) -> set[int]:
+    """Offsets (in the serialized bytes) of the CDR alignment padding of a ``sensor_msgs/Image``
+    (their content is unspecified: rclpy leaves whatever was in its buffer there)."""
+    pad: set[int] = set()
+    off = 8 + 4 + len(frame.encode()) + 1  # after the frame id (offsets past the 4-byte head)
+    pad |= {4 + off + i for i in range(-off % 4)}
+    off += -off % 4 + 8 + 4 + len(encoding) + 1 + 1  # height, width, encoding, is_bigendian
+    pad |= {4 + off + i for i in range(-off % 4)}
+    return pad
+
+
+@pytest.mark.parametrize("frame", FRAMES)
+@pytest.mark.parametrize(("encoding", "shape"), [("bgr8", (5, 7, 3)), ("mono8", (3, 5)),
+                                                 ("rgb8", (2, 3, 3)), ("bgr8", (240, 320, 3))])
+def test_image_bytes_are_rclpys_but_for_the_padding(frame: str, encoding: str, shape) -> None:
+    from sensor_msgs.msg import Image
+
+    from pipeline_servo.nodes.common import image_msg, make_header
+    from pipeline_servo.vision.image_codec import encode_image
+
+    a = np.random.default_rng(len(frame)).integers(0, 256, shape, dtype=np.uint8)
+    stamp = 5_000_000_001
+    h, w, step, data = encode_image(a, encoding)
+    raw = cdr.image_cdr(stamp, frame, h, w, encoding, step, data)
+    ref = bytes(serialize_message(image_msg(a, make_header(stamp, frame), encoding)))
+    assert len(raw) == len(ref)
+    pad = _image_padding(frame, encoding)
+    assert [i for i in range(len(raw)) if raw[i] != ref[i] and i not in pad] == []
+    msg = deserialize_message(raw, Image)
+    assert (msg.height, msg.width, msg.encoding, msg.step, msg.header.frame_id) == (
+        h, w, encoding, step, frame)
+    assert header_stamp_ns(msg) == stamp and bytes(msg.data) == data
+
+
+def test_image_cdr_refuses_inconsistent_sizes() -> None:
+    with pytest.raises(cdr.CdrError, match="height·step"):
+        cdr.image_cdr(0, "c", 2, 3, "mono8", 3, b"\x00" * 5)
+    with pytest.raises(cdr.CdrError, match="uint32"):
+        cdr.image_cdr(0, "c", -1, 3, "mono8", 3, b"")

@@ -17,7 +17,9 @@ messages of the control loop are covered, with these fields:
 * ``sensor_msgs/Imu`` (:func:`imu_cdr`, :func:`imu_fields`);
 * ``geometry_msgs/TwistStamped``, ``AccelStamped``, ``WrenchStamped`` (two ``Vector3``) and
   ``Vector3Stamped`` (one) (:func:`vectors_cdr`, :func:`vectors_fields`);
-* ``rosgraph_msgs/Clock`` (:func:`clock_cdr`).
+* ``rosgraph_msgs/Clock`` (:func:`clock_cdr`);
+* ``sensor_msgs/Image`` (:func:`image_cdr`, packing only: the simulator's camera, whose
+  230 kB–920 kB frames would otherwise be copied into a Python message first).
 
 Unpacking accepts plain little-endian CDR (what every ROS 2 Jazzy middleware sends by default);
 any other encapsulation (big endian, XCDR2) raises :class:`CdrError`, and the node helpers of
@@ -149,3 +151,37 @@ def clock_cdr(stamp_ns: int) -> bytes:
     """``rosgraph_msgs/Clock`` at ``stamp_ns``, serialized."""
     sec, nsec = _split_stamp(stamp_ns)
     return _CLOCK.pack(CDR_LE, sec, nsec)
+
+
+# ------------------------------------------------------------------------ image
+def _string(s: str, offset: int) -> tuple[bytes, int]:
+    """A CDR string at ``offset`` (counted after the encapsulation header), and the offset after.
+
+    4-alignment padding, then ``uint32 len`` (NUL included), the UTF-8 bytes and the NUL.
+    """
+    b = s.encode("utf-8") + b"\x00"
+    pad = -offset % 4
+    return b"\x00" * pad + _U32.pack(len(b)) + b, offset + pad + 4 + len(b)
+
+
+def image_cdr(stamp_ns: int, frame_id: str, height: int, width: int, encoding: str, step: int,
+              data: bytes | bytearray | memoryview) -> bytes:
+    """``sensor_msgs/Image`` serialized.
+
+    Header, ``height``, ``width``, ``encoding``, ``is_bigendian = 0``, ``step`` and the pixel
+    bytes ``data`` (``height · step`` of them). The alignment padding is zeros.
+    """
+    h, w, st = int(height), int(width), int(step)
+    if min(h, w, st) < 0 or max(h, w, st) > 0xFFFFFFFF:
+        raise CdrError(f"image size {h}×{w}, step {st} does not fit uint32")
+    n = len(data) if not isinstance(data, memoryview) else data.nbytes
+    if n != h * st:
+        raise CdrError(f"image data has {n} bytes, height·step = {h * st}")
+    sec, nsec = _split_stamp(stamp_ns)
+    fid, off = _string(frame_id, 8)
+    dims = b"\x00" * (-off % 4) + struct.pack("<II", h, w)
+    off += len(dims)
+    enc, off = _string(encoding, off)
+    off += 1  # is_bigendian
+    tail = b"\x00" * (-off % 4) + struct.pack("<II", st, n)
+    return b"".join((CDR_LE, _STAMP.pack(sec, nsec), fid, dims, enc, b"\x00", tail, data))

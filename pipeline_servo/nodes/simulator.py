@@ -90,7 +90,7 @@ from pipeline_servo.geometry import (
     euler_to_R,
 )
 from pipeline_servo.model import ModelError, VehicleModel
-from pipeline_servo.nodes.cdr import clock_cdr, imu_cdr
+from pipeline_servo.nodes.cdr import clock_cdr, image_cdr, imu_cdr
 from pipeline_servo.nodes.common import (
     COMMAND_QOS,
     Counters,
@@ -102,7 +102,6 @@ from pipeline_servo.nodes.common import (
     compressed_image_msg,
     declare_parameters,
     dvl_msg,
-    image_msg,
     make_header,
     sensor_qos,
     stamp_to_ns,
@@ -122,6 +121,7 @@ from pipeline_servo.sim.sensors import (
     SensorError,
 )
 from pipeline_servo.tools.run_summary import RUN_COLUMNS, write_run_csv
+from pipeline_servo.vision.image_codec import encode_image
 
 _TABLE1 = VehicleModel.table1().as_params()
 _MODEL_KEYS = tuple(_TABLE1)
@@ -645,8 +645,9 @@ class SimulatorNode(Node):
     def _publish_image(self, t_ns: int, result: Any) -> None:
         t1 = time.monotonic()
         header = make_header(t_ns, self.v["camera_frame"])
-        if self.v["image_transport"] == "raw":
-            msg = image_msg(result.image, header, "bgr8")
+        if self.v["image_transport"] == "raw":  # serialized directly (nodes.cdr, no message copy)
+            h, w, step, data = encode_image(result.image, "bgr8")
+            msg = image_cdr(t_ns, self.v["camera_frame"], h, w, "bgr8", step, data)
         else:
             msg = compressed_image_msg(result.image, header, "jpeg", int(self.v["jpeg_quality"]))
         info = self.camera.to_camera_info_dict()

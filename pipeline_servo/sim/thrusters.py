@@ -28,7 +28,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from functools import cached_property
 from typing import Any
 
@@ -166,6 +166,25 @@ class ThrusterState:
         c.setflags(write=False)
         object.__setattr__(self, "saturation_counts", c)
 
+    @classmethod
+    def _trusted(cls, thrust: NDArray[np.float64], saturated: NDArray[np.bool_],
+                 saturated_steps: int, saturation_counts: NDArray[np.int64], roll_requests: int,
+                 steps: int) -> ThrusterState:
+        """A state from the arrays :func:`step_thrusters` has just computed.
+
+        They are fresh, finite and of the right shapes and types: made read-only, not validated
+        again (this is on the per-step path).
+        """
+        s = object.__new__(cls)
+        for name, a in (("thrust", thrust), ("saturated", saturated),
+                        ("saturation_counts", saturation_counts)):
+            a.setflags(write=False)
+            object.__setattr__(s, name, a)
+        object.__setattr__(s, "saturated_steps", saturated_steps)
+        object.__setattr__(s, "roll_requests", roll_requests)
+        object.__setattr__(s, "steps", steps)
+        return s
+
 
 def allocate(config: ThrusterConfig, F_c: ArrayLike, Gamma_c: ArrayLike) -> NDArray[np.float64]:
     """Thrusts (5,) [N] that produce ``(F_c, Γ_c)`` on the actuated DOFs, *before* saturation.
@@ -212,8 +231,7 @@ def step_thrusters(
     a = 0.0 if tau == 0.0 else math.exp(-h / tau)
     thrust = t_sat + (np.asarray(state.thrust) - t_sat) * a
     any_sat = bool(flags.any())
-    return replace(
-        state,
+    return ThrusterState._trusted(
         thrust=thrust,
         saturated=flags,
         saturated_steps=state.saturated_steps + int(any_sat),
