@@ -331,6 +331,13 @@ def test_bad_input():
         loop.step(ref, [np.nan, 0, 0], np.zeros(3), E3, 0.1, InnerLoopState())
     with pytest.raises(InnerLoopError):
         loop.step(ref, np.zeros(3), np.zeros(3), E3, -0.1, InnerLoopState())
+    with pytest.raises(InnerLoopError, match="integral state became non-finite"), \
+            np.errstate(over="ignore", invalid="ignore"):
+        loop.step(ref, np.array([1e300, 0.0, 0.0]), np.zeros(3), E3, 1e300, InnerLoopState())
+    # the integral state the step returns is read-only, as a validated one is
+    _, st = loop.step(ref, np.array([0.1, 0.0, 0.0]), np.zeros(3), E3, 0.1, InnerLoopState())
+    with pytest.raises(ValueError):
+        st.z_V[0] = 1.0
     with pytest.raises(InnerLoopError):
         inner_loop_wrench(TRUE, InnerLoopGains(), ref, np.zeros(2), np.zeros(3), E3,
                           InnerLoopState())

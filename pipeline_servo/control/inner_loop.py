@@ -49,6 +49,7 @@ this implementation, and no further modification is made.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Collection, Mapping
 from dataclasses import dataclass, field, fields
 from typing import Any
@@ -77,6 +78,10 @@ def _diag3(x: Any, name: str, positive: bool) -> tuple[float, float, float]:
 
 
 def _vec(x: ArrayLike, name: str) -> Vec3:
+    if isinstance(x, np.ndarray) and x.shape == (3,) and x.dtype == np.float64:
+        a0, a1, a2 = x.tolist()  # the common case, checked without numpy's per-call overhead
+        if math.isfinite(a0) and math.isfinite(a1) and math.isfinite(a2):
+            return x.copy()
     a = np.asarray(x, dtype=float).reshape(-1)
     if a.shape != (3,):
         raise InnerLoopError(f"{name} must have 3 components, got {a.size}")
@@ -142,6 +147,19 @@ class InnerLoopState:
     def __post_init__(self) -> None:
         object.__setattr__(self, "z_V", _readonly(_vec(self.z_V, "z_V")))
         object.__setattr__(self, "z_Omega", _readonly(_vec(self.z_Omega, "z_Omega")))
+
+    @classmethod
+    def _trusted(cls, z_V: NDArray[np.float64], z_Omega: NDArray[np.float64]) -> InnerLoopState:
+        """The state :meth:`InnerLoop.step` has just computed.
+
+        Fresh float64 (3,) arrays from validated inputs, checked finite there: made read-only,
+        not validated again (this is on the per-tick path).
+        """
+        s = object.__new__(cls)
+        for name, a in (("z_V", z_V), ("z_Omega", z_Omega)):
+            a.setflags(write=False)
+            object.__setattr__(s, name, a)
+        return s
 
 
 @dataclass(frozen=True)
@@ -332,4 +350,6 @@ class InnerLoop:
             freeze_G[0] = True
         z_V = state.z_V + np.where(freeze_F, 0.0, Vt * dt)
         z_W = state.z_Omega + np.where(freeze_G, 0.0, Wt * dt)
-        return Wrench(F_c=F_out, Gamma_c=G_out), InnerLoopState(z_V=z_V, z_Omega=z_W)
+        if not (np.isfinite(z_V).all() and np.isfinite(z_W).all()):
+            raise InnerLoopError(f"integral state became non-finite: {z_V}, {z_W}")
+        return Wrench(F_c=F_out, Gamma_c=G_out), InnerLoopState._trusted(z_V, z_W)

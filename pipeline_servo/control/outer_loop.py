@@ -30,6 +30,7 @@ where ``d/dt δ̄2`` is Eq. (15) evaluated with the current ``δ̄1``. All vecto
 
 from __future__ import annotations
 
+import math
 from collections.abc import Collection, Mapping
 from dataclasses import dataclass, field, fields
 from typing import Any
@@ -165,6 +166,10 @@ def mu_function(x: float, epsilon: float, n: int) -> tuple[float, float]:
 
 
 def _vec(x: ArrayLike, n: int, name: str) -> NDArray[np.float64]:
+    if isinstance(x, np.ndarray) and x.shape == (n,) and x.dtype == np.float64:
+        v = x.tolist()  # the common case, checked without numpy's per-call overhead
+        if all(map(math.isfinite, v)):
+            return x.copy()
     a = np.asarray(x, dtype=float).reshape(-1)
     if a.shape != (n,):
         raise FeatureError(f"{name} must have {n} components, got {a.size}")

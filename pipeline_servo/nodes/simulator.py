@@ -521,7 +521,13 @@ class SimulatorNode(Node):
             ready = (self.count_subscribers("/pipeline/borders") >= 2
                      and self.count_subscribers("/servo/velocity_ref") >= 1 + mine
                      and self.count_subscribers("/servo/accel_ref") >= 1)
-        return ready
+        # the graph is what the discovery data says; this node's own endpoints must also be
+        # matched in the middleware (DDS readers and writers), or their first samples are lost
+        return (ready
+                and self.pub_image.get_subscription_count() >= 1
+                and self.pub_imu.get_subscription_count() >= 2
+                and self.sub_borders.get_publisher_count() >= 1
+                and self.sub_wrench.get_publisher_count() >= 1)
 
     def wait_for_peers(self, pump: MessagePump) -> bool:
         """Wait (bounded, wall clock) until detector, outer and inner loop are on the graph."""
