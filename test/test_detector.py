@@ -636,3 +636,48 @@ def test_projection_search_invents_no_pipe_on_no_pipe_frames():
                 det._grey_small = det._small
                 det._use(det._use_colour(res.image), "colour")
                 assert det._detect_projection() is None, (floor, turb, k)
+
+
+def test_polished_borders_are_closer_to_the_rim_at_320x240():
+    # 40 benchmark frames at 320x240 (gravel and sand, clear and moderate water, 0.8-3 m, the
+    # pipe near the image centre; single frames): the fine re-measurement of a detection's two
+    # borders (profiles every 0.5 px, tolerance and search window at 640 px scale) halves the
+    # offset error; 1 px profiles let the dark rim, field joints and growth a few px inside
+    # pull a border off the rim (measured: median 0.32 -> 0.17 px, p90 0.94 -> 0.49 px at
+    # 640 px width, 4 -> 3 wrong of 25 detections)
+    from pipeline_servo.tools import bench_detector as bench
+
+    frames = bench.sample_frames(1500, np.random.default_rng(1))
+    ks = [k for k, f in enumerate(frames)
+          if f.pipe_expected and f.floor in ("gravel", "sand") and f.water != "murky"
+          and 0.8 < f.height < 3.0 and abs(f.lateral) < 0.26 * f.height][:40]
+    cam = CameraModel.default(320, 240)
+    results = {}
+    for name, kw in (("polished", {}), ("not", {"polish_borders": False})):
+        p = DetectorParams.from_params({**kw, "tracking": False})
+        offs, n_det, n_wrong = [], 0, 0
+        for res in _bench_frames(ks, cam):
+            if not res.truth.fully_in_view:
+                continue
+            d = LineDetector(p, cam).detect(res.image)
+            if d.borders is None:
+                continue
+            e = [2.0 * o for o in border_errors(d, res.truth, cam)[1]]  # px at 640 px width
+            n_det += 1
+            n_wrong += max(e) > 3.0
+            offs += e
+        results[name] = (n_det, n_wrong, float(np.median(offs)), float(np.percentile(offs, 90)))
+    new, old = results["polished"], results["not"]
+    assert new[0] >= 20 and new[0] >= old[0] - 1, results
+    assert new[1] <= old[1], results
+    assert new[2] < 0.7 * old[2] and new[3] < 0.7 * old[3], results
+
+
+def test_polish_is_off_at_640(fixed_results):
+    # the polish only runs below pixel_scale_width: at 640x480 the detections are unchanged
+    off = DetectorParams(tracking=False, polish_borders=False)
+    for name, pose, res, det in fixed_results:
+        d = LineDetector(off, CAM).detect(res.image)
+        assert d.status == det.status, (name, pose)
+        if det.borders is not None:
+            np.testing.assert_array_equal(d.borders, det.borders)

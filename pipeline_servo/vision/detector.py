@@ -18,7 +18,12 @@ keeps Canny + ``cv2.HoughLines`` at its heart and adds what makes it reliable:
    refinement** of the best ``max_refined`` on the full-resolution image: ``n_stations`` intensity
    profiles across the line (each point the mean of 5 samples along it), the gradient maximum on
    each (either sign: textured floors flip a border's polarity locally) with a parabolic fit, and
-   Tukey-weighted total-least-squares refits in *undistorted* coordinates.
+   Tukey-weighted total-least-squares refits in *undistorted* coordinates. On images narrower
+   than ``pixel_scale_width`` the two borders of a detection are then **polished**
+   (``polish_borders``, :meth:`LineDetector._polish`): measured again on profiles sampled
+   (bicubic) at the pixel spacing of a ``pixel_scale_width`` image, with the search window and
+   inlier tolerance of that size, so that at 320×240 a pipe's dark rim, field joints and growth
+   patches 2–5 px inside no longer pull a border off the rim.
 5. **Per-line tests** (distractor rejection): support (fraction of stations with an inlier edge
    point), step contrast between side windows 3–10 px away, step fraction (step / profile range),
    sharpness in ``[min_sharpness, max_sharpness]`` (soft shadow edges are too soft, the sides of
@@ -188,6 +193,16 @@ class DetectorParams:
     polarity_free: bool = _p(True, None, None, "edge points are gradient maxima of either sign "
                              "(textured floors flip a border's polarity locally)")
     inlier_tol_px: float = _p(1.0, 0.1, 10.0, "edge points farther from the fit are outliers")
+    polish_borders: bool = _p(
+        True, None, None, "images narrower than pixel_scale_width: the two borders of a "
+        "detection are measured once more with profiles sampled every width / "
+        "pixel_scale_width px (bicubic) and refine_search_px, inlier_tol_px, edge_min_gradient "
+        "and the sharpness in px at pixel_scale_width, and replaced when they pass the "
+        "per-line tests (at 320×240 a pipe's dark rim, field joints and growth lie within "
+        "the 1 px sampled profiles' search window and tolerance and pull a border off the "
+        "rim; benchmark, seed 1, at 320×240: offset error median 0.31 → 0.19 px, p95 1.08 → "
+        "0.79 px at 640 px width, correct 552 → 553, wrong 35 → 34; tracked sequences at "
+        "320×240: wrong 12 → 4 of 1200 frames)")
     edge_min_gradient: float = _p(3.0, 0.0, 255.0, "min |gradient| of an edge point [DN/px]")
     # -- per-line tests
     min_support: float = _p(0.4, 0.0, 1.0, "min fraction of stations with an inlier edge")
@@ -868,6 +883,7 @@ class LineDetector:
         self, lines: list[Line] | NDArray[np.float64], n_st: int, half: float, n_iter: int,
         along: tuple[float, ...], far_step: bool = False, smooth: int = 0,
         min_gradient: float | None = None, inlier_tol: float | None = None,
+        fine: bool = False,
     ) -> dict[str, NDArray[np.float64]] | None:
         """Refine many lines at once on the full-resolution grey image (vectorised).
 
@@ -879,10 +895,16 @@ class LineDetector:
         offsets to the input line), and the test values on the inliers. ``smooth > 0``: the
         edge is located on the gradient averaged over ``2 smooth + 1`` offsets (soft, noisy
         borders of the projection search; the sharpness still uses the unsmoothed gradient).
+        ``fine`` (:meth:`_polish`): on an image narrower than ``pixel_scale_width`` the profiles
+        are sampled (bicubic) every ``q = width / pixel_scale_width`` px, and ``half``, the
+        inlier tolerance, the near-edge window of the peak gradient and the gradient itself
+        are in px at ``pixel_scale_width`` (distances × ``q``, gradient per ``q`` px).
         """
         p = self.params
         sc = self._px_scale
         near, far = self._side_windows()
+        q = min(1.0, sc) if fine else 1.0  # profile sample spacing [px]
+        half = half * q
         reach = half + max(far, p.far_window_px[1] * sc if far_step else 0.0) + 2.0
         L0, S = [], []
         for ln in lines:
@@ -898,7 +920,7 @@ class LineDetector:
         N, K = L.shape[0], n_st
         t = (np.arange(K) + 0.5) / K
         st = Sg[:, None, 0, :] + t[None, :, None] * (Sg[:, None, 1, :] - Sg[:, None, 0, :])
-        offs = np.arange(-math.ceil(reach), math.ceil(reach) + 1, dtype=float)
+        offs = np.arange(-math.ceil(reach / q), math.ceil(reach / q) + 1, dtype=float) * q
         T = offs.size
         al = np.asarray(along, dtype=float)
         A = al.size
@@ -906,7 +928,8 @@ class LineDetector:
         P = (st[:, :, None, None, :] + offs[None, None, :, None, None] * L[:, None, None, None, :2]
              + al[None, None, None, :, None] * w_dir[:, None, None, None, :])
         Pi = self._to_image_px(P).astype(np.float32).reshape(N * K, T * A, 2)
-        prof = cv2.remap(self._gray_f, Pi, None, cv2.INTER_LINEAR,
+        interp = cv2.INTER_CUBIC if q < 1.0 else cv2.INTER_LINEAR
+        prof = cv2.remap(self._gray_f, Pi, None, interp,
                          borderMode=cv2.BORDER_REPLICATE).reshape(N, K, T, A).mean(axis=3)
         g = np.zeros_like(prof)
         g[:, :, 1:-1] = 0.5 * (prof[:, :, 2:] - prof[:, :, :-2])
@@ -929,11 +952,11 @@ class LineDetector:
         den = g0 - 2.0 * g1 + g2
         safe = np.where(den < -1e-9, den, -1.0)
         dlt = np.clip(np.where(den < -1e-9, 0.5 * (g0 - g2) / safe, 0.0), -0.5, 0.5)
-        e_off = offs[km] + dlt
+        e_off = offs[km] + dlt * q
         valid = g1 >= (p.edge_min_gradient if min_gradient is None else min_gradient)
         pts = st + e_off[:, :, None] * L[:, None, :2]
-        tol = p.inlier_tol_px if inlier_tol is None else inlier_tol
-        c_t = max(3.0 * tol, 1.0)
+        tol = (p.inlier_tol_px if inlier_tol is None else inlier_tol) * q
+        c_t = max(3.0 * tol, q)
         r = e_off
         nrm, c = L[:, :2], L[:, 2]
         for _ in range(max(1, n_iter)):
@@ -954,7 +977,7 @@ class LineDetector:
         band = np.abs(rel) <= far
         rng_k = np.maximum(np.where(band, prof, -np.inf).max(axis=2)
                            - np.where(band, prof, np.inf).min(axis=2), 1e-6)
-        near_edge = np.abs(rel) <= 1.5
+        near_edge = np.abs(rel) <= 1.5 * q
         peak = np.where(near_edge, np.abs(g), 0.0).max(axis=2)
 
         lo_i = np.maximum(n_in - 1, 0) // 2
@@ -1462,8 +1485,26 @@ class LineDetector:
         return None
 
     # ------------------------------------------------------------------ outputs
+    def _polish(self, m1: _Measured, m2: _Measured) -> tuple[_Measured, _Measured]:
+        """The two borders measured once more with ``fine`` profiles (see ``polish_borders``).
+
+        Each is replaced by its fine measurement when that passes the per-line tests; else it
+        is kept as it is. On images at least ``pixel_scale_width`` wide: unchanged.
+        """
+        p = self.params
+        if not p.polish_borders or self._px_scale >= 1.0:
+            return m1, m2
+        m = self._measure_batch([m1.line, m2.line], p.n_stations, p.refine_search_px, 3,
+                                (-2.0, -1.0, 0.0, 1.0, 2.0), far_step=True, fine=True)
+        if m is None or len(m["support"]) != 2 or np.any(m["n_inliers"] < 3):
+            return m1, m2
+        new = self._measured_from(m)
+        out = [n if n.ok else o for o, n in zip((m1, m2), new, strict=True)]
+        return out[0], out[1]
+
     def _make_detection(self, m1: _Measured, m2: _Measured, conf: float, status: str,
                         n_cand: int) -> Detection:
+        m1, m2 = self._polish(m1, m2)
         cam = self.camera
         ends = np.stack([m1.ends, m2.ends])  # (2, 2, 2) undistorted px
         xy = np.stack([(ends[..., 0] - cam.cx) / cam.fx, (ends[..., 1] - cam.cy) / cam.fy], -1)
