@@ -201,8 +201,8 @@ class DetectorParams:
         "per-line tests (at 320×240 a pipe's dark rim, field joints and growth lie within "
         "the 1 px sampled profiles' search window and tolerance and pull a border off the "
         "rim; benchmark, seed 1, at 320×240: offset error median 0.31 → 0.19 px, p95 1.08 → "
-        "0.79 px at 640 px width, correct 552 → 553, wrong 35 → 34; tracked sequences at "
-        "320×240: wrong 12 → 4 of 1200 frames)")
+        "0.82 px at 640 px width, correct 552 → 554, wrong 35 → 33; tracked sequences at "
+        "320×240: wrong 12 → 5 of 1200 frames; +1.3 ms a frame at 320×240)")
     edge_min_gradient: float = _p(3.0, 0.0, 255.0, "min |gradient| of an edge point [DN/px]")
     # -- per-line tests
     min_support: float = _p(0.4, 0.0, 1.0, "min fraction of stations with an inlier edge")
@@ -1485,17 +1485,22 @@ class LineDetector:
         return None
 
     # ------------------------------------------------------------------ outputs
-    def _polish(self, m1: _Measured, m2: _Measured) -> tuple[_Measured, _Measured]:
+    def _polish(self, m1: _Measured, m2: _Measured, fast: bool = False
+                ) -> tuple[_Measured, _Measured]:
         """The two borders measured once more with ``fine`` profiles (see ``polish_borders``).
 
-        Each is replaced by its fine measurement when that passes the per-line tests; else it
-        is kept as it is. On images at least ``pixel_scale_width`` wide: unchanged.
+        Each is replaced by its fine measurement when that passes the per-line tests (the
+        far-window step, which the border passed within 1.5 px of here, is not measured
+        again); else it is kept as it is. ``fast`` (tracking): 3 samples along the line per
+        profile point, as :meth:`_measure_many`. On images at least ``pixel_scale_width``
+        wide: unchanged.
         """
         p = self.params
         if not p.polish_borders or self._px_scale >= 1.0:
             return m1, m2
+        along = (-1.0, 0.0, 1.0) if fast else (-2.0, -1.0, 0.0, 1.0, 2.0)
         m = self._measure_batch([m1.line, m2.line], p.n_stations, p.refine_search_px, 3,
-                                (-2.0, -1.0, 0.0, 1.0, 2.0), far_step=True, fine=True)
+                                along, fine=True)
         if m is None or len(m["support"]) != 2 or np.any(m["n_inliers"] < 3):
             return m1, m2
         new = self._measured_from(m)
@@ -1504,7 +1509,7 @@ class LineDetector:
 
     def _make_detection(self, m1: _Measured, m2: _Measured, conf: float, status: str,
                         n_cand: int) -> Detection:
-        m1, m2 = self._polish(m1, m2)
+        m1, m2 = self._polish(m1, m2, fast=status == "tracked")
         cam = self.camera
         ends = np.stack([m1.ends, m2.ends])  # (2, 2, 2) undistorted px
         xy = np.stack([(ends[..., 0] - cam.cx) / cam.fx, (ends[..., 1] - cam.cy) / cam.fy], -1)
