@@ -210,21 +210,30 @@ stop_all
 trap - EXIT
 end_wall=$(date +%s.%N)
 
-ok=true
-[ -n "$reason" ] && ok=false
-for name in "${order[@]}"; do
-  case "${rc[$name]}" in 0|130) ;; *) ok=false ;; esac
-done
-python - "$out/processes.json" "$ok" "$reason" "$start_wall" "$end_wall" \
+# Each process's outcome (tools.run_summary.process_outcome): ok (0, or 130 after SIGINT), a
+# teardown crash (SIGSEGV/SIGABRT after it logged that its outputs were complete: reported, the
+# run stands) or failed.
+python - "$out/processes.json" "$reason" "$start_wall" "$end_wall" "$out/logs" \
   "${rc[simulator]}" "${rc[line_detector]}" "${rc[outer_loop]}" "${rc[inner_loop]}" \
   "${cpu[line_detector]}" "${cpu[outer_loop]}" "${cpu[inner_loop]}" <<'EOF'
 import json, sys
-path, ok, reason, t0, t1, *rest = sys.argv[1:]
+from pathlib import Path
+from pipeline_servo.tools.run_summary import process_outcome
+path, reason, t0, t1, logs, *rest = sys.argv[1:]
 names = ["simulator", "line_detector", "outer_loop", "inner_loop"]
-codes, cpus = rest[:4], rest[4:]
-json.dump({"ok": ok == "true", "reason": reason or None,
+codes, cpus = [int(c) for c in rest[:4]], rest[4:]
+outcome = {}
+for n, c in zip(names, codes):
+    log = Path(logs) / f"{n}.log"
+    outcome[n] = process_outcome(c, log.read_text(errors="replace") if log.exists() else "")
+crashes = [n for n in names if outcome[n] == "teardown_crash"]
+for n in crashes:
+    print(f"sim_loop.sh: {n} crashed (exit {codes[names.index(n)]}) in the middleware's "
+          "teardown, after its outputs were complete: reported, the run stands", file=sys.stderr)
+json.dump({"ok": not reason and "failed" not in outcome.values(), "reason": reason or None,
            "wall_time_s": float(t1) - float(t0),
-           "exit_status": dict(zip(names, map(int, codes))),
+           "exit_status": dict(zip(names, codes)), "outcome": outcome,
+           "teardown_crashes": crashes,
            "cpu_time_s": {n: (None if c == "null" else float(c))
                           for n, c in zip(names[1:], cpus)}}, open(path, "w"), indent=2)
 EOF

@@ -18,6 +18,8 @@ import rclpy
 import rclpy.context
 from rclpy.node import Node
 
+from pipeline_servo.tools.run_summary import OUTPUTS_CLOSED
+
 pytestmark = pytest.mark.ros
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -110,6 +112,8 @@ def test_nodes_join_the_graph_and_exit_0_on_sigint(graph):
     for name, (rc, err) in results.items():
         assert rc == 0, f"{name} exited with {rc} within 5 s of SIGINT:\n{err}"
         assert "Traceback" not in err, f"{name}:\n{err}"
+        # what sim_loop.sh looks for to tell a crash in the middleware's teardown from a failure
+        assert f"{name}: {OUTPUTS_CLOSED}" in err, f"{name}:\n{err}"
 
 
 def test_node_exits_0_on_sigterm(graph):

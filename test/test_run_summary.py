@@ -245,3 +245,17 @@ def test_plot_run_writes_the_three_figures_and_the_errors(tmp_path):
     csv_path = rs.write_run_csv(tmp_path / "run.csv", rows)
     assert plot_main([str(csv_path), "--out", str(tmp_path / "cli")]) == 0
     assert (tmp_path / "cli" / "fig11_delta1.png").exists()
+
+
+@pytest.mark.parametrize(("status", "log", "expected"), [
+    (0, "", "ok"),
+    (130, "", "ok"),  # stopped by SIGINT before it could exit 0
+    (139, f"... outer_loop: {rs.OUTPUTS_CLOSED}\n", "teardown_crash"),  # SIGSEGV from a shell
+    (134, f"simulator: {rs.OUTPUTS_CLOSED}", "teardown_crash"),  # SIGABRT
+    (-11, f"x: {rs.OUTPUTS_CLOSED}", "teardown_crash"),  # SIGSEGV seen from Python
+    (139, "the run was still going", "failed"),  # a crash before its outputs were complete
+    (1, f"x: {rs.OUTPUTS_CLOSED}", "failed"),  # an error exit is a failure whatever the log
+    (137, f"x: {rs.OUTPUTS_CLOSED}", "failed"),  # SIGKILL: it did not end by itself
+])
+def test_process_outcome(status, log, expected):
+    assert rs.process_outcome(status, log) == expected

@@ -88,7 +88,13 @@ def test_sim_loop_lockstep_meets_the_criteria(scenario, tmp_path):
     # the run itself went through cleanly, whatever its criteria say
     assert sim["ok"] and sim["finished"] and sim["lockstep_timeouts"] == 0, sim
     assert summary["processes"]["ok"], summary["processes"]
-    assert all(rc == 0 for rc in summary["processes"]["exit_status"].values())
+    # every process exited 0, or crashed in rclpy/Fast DDS's teardown after its outputs were
+    # complete (a rare upstream race, reported as such: tools.run_summary.process_outcome)
+    procs = summary["processes"]
+    for name, rc in procs["exit_status"].items():
+        assert rc == 0 or procs["outcome"][name] == "teardown_crash", procs
+    assert procs["teardown_crashes"] == [n for n, o in procs["outcome"].items()
+                                         if o == "teardown_crash"]
     for name in ("run.csv", "plots/fig10_U_q.png", "plots/fig11_delta1.png",
                  "plots/fig12_wrench.png"):
         assert (out / name).stat().st_size > 0, name

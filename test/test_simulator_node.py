@@ -205,7 +205,9 @@ def test_lockstep_waits_for_each_answer_and_records_the_wrench(ros_env, tmp_path
     assert summary["ok"] and summary["finished"] and summary["peers_found"]
     assert summary["lockstep_timeouts"] == 0
     assert summary["images"] == 15  # 7 Hz over [0, 2] s, both ends included
-    assert summary["borders_received"] == summary["images"]
+    # every image's borders were waited for but the last one's (camera_latency_s = 0.05 s of
+    # scenario_pool.yaml reaches past the end of the run): it may or may not have come yet
+    assert summary["images"] - 1 <= summary["borders_received"] <= summary["images"]
     assert summary["detection_rate"] == 0.0
     rec = read_run_csv(tmp_path / "run.csv").columns
     assert len(rec["t"]) == 101  # 50 Hz over [0, 2] s

@@ -64,6 +64,7 @@ from std_msgs.msg import Header
 
 from pipeline_servo.geometry import GeometryError, Mat3, Vec3, quat_to_R
 from pipeline_servo.nodes import cdr
+from pipeline_servo.tools.run_summary import OUTPUTS_CLOSED
 
 BorderArray = NDArray[np.float64]
 """Shape (2, 2, 3): ``[border i][point j] = y_i^j`` (normalized optical, z = 1)."""
@@ -981,7 +982,18 @@ class MessagePump:
             self.pump(None)
 
     def destroy(self) -> None:
-        """Release the SIGINT guard condition."""
+        """Release the wait sets and the SIGINT guard condition (before the node is destroyed).
+
+        The wait sets hold the rcl handles of the node's entities; they are emptied and destroyed
+        here, while the node and the context still exist, not left to the garbage collector
+        after ``rclpy.shutdown``.
+        """
+        for ws in [self._ws, *self._subset_ws.values()]:
+            if ws is not None:
+                ws.clear_entities()
+                ws.destroy_when_not_in_use()
+        self._ws = None
+        self._subset_ws = {}
         self._sigint.destroy()
 
 
@@ -1030,6 +1042,13 @@ def run_node(factory: Callable[..., Node], argv: list[str] | None = None) -> int
         rc = 0
     finally:
         if node is not None:
+            close = getattr(node, "close_outputs", None)
+            if close is not None:
+                try:
+                    close()
+                except Exception as e:  # shutting down: report, never mask the exit status
+                    print(f"close_outputs: {e}", file=sys.stderr)
+            print(f"{node.get_name()}: {OUTPUTS_CLOSED}", file=sys.stderr, flush=True)
             try:
                 node.destroy_node()
             except Exception as e:  # shutting down: report, never mask the exit status

@@ -580,13 +580,17 @@ class OuterLoopNode(Node):
                 self.get_logger().error(f"record_csv: {e}; no more rows are recorded")
                 self._record = None
 
-    def destroy_node(self) -> None:
-        """Close the record (``record_csv``), then destroy the node."""
+    def close_outputs(self) -> None:
+        """Close the record (``record_csv``); idempotent (``run_node`` calls it at shutdown)."""
         record = getattr(self, "_record", None)  # None too when __init__ failed before it
         if record is not None:
             record.close()
             self.get_logger().info(f"record of {record.rows} ticks: {record.path}")
             self._record = None  # rclpy may destroy the node twice
+
+    def destroy_node(self) -> None:
+        """Close the record (:meth:`close_outputs`), then destroy the node."""
+        self.close_outputs()
         super().destroy_node()
 
     @property

@@ -120,7 +120,7 @@ from pipeline_servo.sim.sensors import (
     SampleSchedule,
     SensorError,
 )
-from pipeline_servo.tools.run_summary import RUN_COLUMNS, write_run_csv
+from pipeline_servo.tools.run_summary import OUTPUTS_CLOSED, RUN_COLUMNS, write_run_csv
 from pipeline_servo.vision.image_codec import encode_image
 
 _TABLE1 = VehicleModel.table1().as_params()
@@ -785,8 +785,14 @@ class SimulatorNode(Node):
                 # realtime: take what came in; lockstep takes everything in its waits (each
                 # control tick's wrench wait runs all ready callbacks before and after it)
                 pump.pump(0.0)
+            # in-process renderer with a camera latency: the frame of this step is rendered
+            # after the step's sensors are out, while the controllers compute (same state, same
+            # frame: the physics has not run yet)
+            render_later = False
             if cam.due(t_ns):
-                self._camera_frame(t_ns)
+                render_later = self.render_proc is None and self.camera_latency_ns > 0
+                if not render_later:
+                    self._camera_frame(t_ns)
                 if self.lockstep:
                     self._borders_due.append((t_ns + self.camera_latency_ns, t_ns))
             if self._frames_out:
@@ -804,6 +810,8 @@ class SimulatorNode(Node):
                                   hold_imu=self.lockstep and not tick)
             self.timing["publish_s"] += time.monotonic() - t0
             self.timing["publish_cpu_s"] += time.thread_time() - c0
+            if render_later:
+                self._camera_frame(t_ns)
             if tick:
                 if self.lockstep:
                     self._wait(pump, "wrench", t_ns)
@@ -994,6 +1002,8 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         if node is not None:
             node.stop_render_process()
+            if node._written:
+                print(f"simulator: {OUTPUTS_CLOSED}", file=sys.stderr, flush=True)
             try:
                 node.destroy_node()
             except Exception as e:  # shutting down: report, keep the exit status

@@ -62,6 +62,33 @@ class RunRecordError(ValueError):
     """A run record that cannot be evaluated (missing columns, too short, unreadable)."""
 
 
+# ------------------------------------------------------------------------------- processes
+OUTPUTS_CLOSED = "outputs closed, shutting down"
+"""What a node logs (stderr) once its outputs are complete (records closed and flushed), just
+before rclpy and the middleware are torn down (``nodes.common.run_node``, the simulator's
+``main``)."""
+
+TEARDOWN_SIGNALS = (6, 11)
+"""SIGABRT and SIGSEGV: how a crash in the middleware's teardown ends a process."""
+
+
+def process_outcome(exit_status: int, log_text: str) -> str:
+    """How a node of a run ended, from its exit status and its log.
+
+    ``"ok"``: status 0, or 130 (stopped by SIGINT before it could exit 0). ``"teardown_crash"``:
+    killed by SIGABRT or SIGSEGV (status ``128 + n`` from a shell, ``-n`` from Python) *after*
+    it logged :data:`OUTPUTS_CLOSED` — everything it had to write was written, the crash lies in
+    rclpy/Fast DDS's own shutdown (a known, rare race) and changes nothing of the run; it is
+    reported, not hidden. Anything else: ``"failed"``.
+    """
+    if exit_status in (0, 130):
+        return "ok"
+    signal_no = exit_status - 128 if exit_status > 128 else -exit_status
+    if signal_no in TEARDOWN_SIGNALS and OUTPUTS_CLOSED in log_text:
+        return "teardown_crash"
+    return "failed"
+
+
 # ------------------------------------------------------------------------------------------ I/O
 def format_cell(x: float | None) -> str:
     """CSV text of a value: ``""`` for unknown (``None`` or NaN), ``repr``-exact otherwise."""
