@@ -6,8 +6,9 @@ Topics (``CONTRACT.md``):
   ``/camera/camera_info`` (CameraInfo, sensor QoS; only its stamp is used, see *Sync*);
 * out ``/servo/velocity_ref`` (TwistStamped: V_r, Ω_r in B), ``/servo/accel_ref``
   (AccelStamped: dV_r/dt, dΩ_r/dt), and for plots ``/servo/U``, ``/servo/q``, ``/servo/delta1``
-  (Vector3Stamped, in C ∥ B) — all five with the same stamp, that of the triggering IMU sample;
-  ``/diagnostics``.
+  (Vector3Stamped, in C ∥ B; published only while a subscriber is matched, see
+  ``record_csv`` for the same values without one) — all five with the same stamp, that of the
+  triggering IMU sample; ``/diagnostics``.
 
 Timing (lockstep protocol): the loop is *triggered by IMU messages*: on an IMU sample stamped
 ``t ≥ next_tick`` (period ``1/rate_hz``) it computes and publishes the references stamped ``t``
@@ -568,9 +569,11 @@ class OuterLoopNode(Node):
         # already serialized (nodes.cdr; the same bytes serialize_message gives).
         self._pub_vel.publish(vectors_cdr(stamp_ns, fid, ref.V_r, ref.Omega_r))
         self._pub_acc.publish(vectors_cdr(stamp_ns, fid, ref.dV_r, ref.dOmega_r))
-        self._pub_U.publish(vectors_cdr(stamp_ns, fid, U))
-        self._pub_q.publish(vectors_cdr(stamp_ns, fid, q))
-        self._pub_d1.publish(vectors_cdr(stamp_ns, fid, d1))
+        # the plot topics only when someone listens (a plotter, a recorder; not the lockstep
+        # simulator, which reads this node's own record): three publishes a tick fewer
+        for pub, v in ((self._pub_U, U), (self._pub_q, q), (self._pub_d1, d1)):
+            if pub.get_subscription_count() > 0:
+                pub.publish(vectors_cdr(stamp_ns, fid, v))
         self.counters.inc("ticks")
         if self._record is not None:
             try:
