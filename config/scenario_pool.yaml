@@ -26,7 +26,7 @@ simulator:
     floor_texture: sand
     turbidity: 0.3
     image_transport: raw
-    render_process: true   # the camera rendered in a child process, beside the loop (same images)
+    render_process: false   # in-process renderer, the frame rendered while the controllers compute (a child process, true, gives the same images; slower on 2 cores)
     camera_width: 320
     camera_height: 240
     camera_hfov_deg: 55.0
