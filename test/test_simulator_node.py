@@ -57,6 +57,23 @@ def _serve_until_exit(proc, ex, node, ctx) -> None:
         rclpy.try_shutdown(context=ctx)
 
 
+def _probe_node(ros_env, name: str):
+    """A node on a private context of the test's domain, playing the detector and the
+    controllers: ``(ctx, node, borders publisher, wrench publisher, velocity_ref publisher)``."""
+    import rclpy
+    from geometry_msgs.msg import PolygonStamped, TwistStamped, WrenchStamped
+
+    from pipeline_servo.nodes.common import COMMAND_QOS
+
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, domain_id=int(ros_env["ROS_DOMAIN_ID"]))
+    node = rclpy.create_node(name, context=ctx)
+    return (ctx, node,
+            node.create_publisher(PolygonStamped, "/pipeline/borders", COMMAND_QOS),
+            node.create_publisher(WrenchStamped, "/control/wrench", COMMAND_QOS),
+            node.create_publisher(TwistStamped, "/servo/velocity_ref", COMMAND_QOS))
+
+
 def _run_lockstep_probe(ros_env, tmp_path, node, ctx, on_image, on_imu, *params) -> None:
     """The probe ``node`` answers the simulator's images (``on_image``) and IMU samples
     (``on_imu``; a second IMU subscriber stands for the other control loop the simulator waits
@@ -172,18 +189,12 @@ def test_lockstep_waits_for_each_answer_and_records_the_wrench(ros_env, tmp_path
     record holds the probe's wrench at every tick."""
     for k in ("ROS_AUTOMATIC_DISCOVERY_RANGE", "ROS_DOMAIN_ID"):
         monkeypatch.setenv(k, ros_env[k])
-    import rclpy
-    from geometry_msgs.msg import PolygonStamped, TwistStamped, WrenchStamped
+    from geometry_msgs.msg import PolygonStamped, WrenchStamped
 
-    from pipeline_servo.nodes.common import COMMAND_QOS, stamp_to_ns
+    from pipeline_servo.nodes.common import stamp_to_ns
     from pipeline_servo.tools.run_summary import read_run_csv
 
-    ctx = rclpy.Context()
-    rclpy.init(context=ctx, domain_id=int(ros_env["ROS_DOMAIN_ID"]))
-    node = rclpy.create_node("lockstep_probe", context=ctx)
-    pub_b = node.create_publisher(PolygonStamped, "/pipeline/borders", COMMAND_QOS)
-    pub_w = node.create_publisher(WrenchStamped, "/control/wrench", COMMAND_QOS)
-    node.create_publisher(TwistStamped, "/servo/velocity_ref", COMMAND_QOS)
+    ctx, node, pub_b, pub_w, _ = _probe_node(ros_env, "lockstep_probe")
     ticks: list[int] = []
     imu_stamps: list[int] = []
 
@@ -245,7 +256,6 @@ def test_lockstep_records_the_outer_loop_topics_of_each_tick(ros_env, tmp_path, 
     leaves those columns unknown."""
     for k in ("ROS_AUTOMATIC_DISCOVERY_RANGE", "ROS_DOMAIN_ID"):
         monkeypatch.setenv(k, ros_env[k])
-    import rclpy
     from geometry_msgs.msg import (
         AccelStamped,
         PolygonStamped,
@@ -257,12 +267,7 @@ def test_lockstep_records_the_outer_loop_topics_of_each_tick(ros_env, tmp_path, 
     from pipeline_servo.nodes.common import COMMAND_QOS, stamp_to_ns
     from pipeline_servo.tools.run_summary import read_run_csv
 
-    ctx = rclpy.Context()
-    rclpy.init(context=ctx, domain_id=int(ros_env["ROS_DOMAIN_ID"]))
-    node = rclpy.create_node("lockstep_probe", context=ctx)
-    pub_b = node.create_publisher(PolygonStamped, "/pipeline/borders", COMMAND_QOS)
-    pub_w = node.create_publisher(WrenchStamped, "/control/wrench", COMMAND_QOS)
-    pub_v = node.create_publisher(TwistStamped, "/servo/velocity_ref", COMMAND_QOS)
+    ctx, node, pub_b, pub_w, pub_v = _probe_node(ros_env, "lockstep_probe")
     pub_vec = {n: node.create_publisher(Vector3Stamped, f"/servo/{n}", COMMAND_QOS)
                for n in ("U", "q", "delta1")}
     # the controllers' inputs the simulator checks for once an outer loop is on the graph
@@ -321,18 +326,12 @@ def test_lockstep_camera_latency_waits_for_borders_only_after_it(ros_env, tmp_pa
     before the image's borders were sent."""
     for k in ("ROS_AUTOMATIC_DISCOVERY_RANGE", "ROS_DOMAIN_ID"):
         monkeypatch.setenv(k, ros_env[k])
-    import rclpy
-    from geometry_msgs.msg import PolygonStamped, TwistStamped, WrenchStamped
+    from geometry_msgs.msg import PolygonStamped, WrenchStamped
 
-    from pipeline_servo.nodes.common import COMMAND_QOS, stamp_to_ns
+    from pipeline_servo.nodes.common import stamp_to_ns
 
     latency = 50_000_000
-    ctx = rclpy.Context()
-    rclpy.init(context=ctx, domain_id=int(ros_env["ROS_DOMAIN_ID"]))
-    node = rclpy.create_node("latency_probe", context=ctx)
-    pub_b = node.create_publisher(PolygonStamped, "/pipeline/borders", COMMAND_QOS)
-    pub_w = node.create_publisher(WrenchStamped, "/control/wrench", COMMAND_QOS)
-    node.create_publisher(TwistStamped, "/servo/velocity_ref", COMMAND_QOS)
+    ctx, node, pub_b, pub_w, _ = _probe_node(ros_env, "latency_probe")
     images: dict[int, object] = {}  # image stamp -> header, until answered
     answered: list[int] = []
     early: list[tuple[int, int]] = []  # (IMU stamp, image stamp) sent before the borders
@@ -373,21 +372,15 @@ def test_render_process_gives_the_same_images_and_record(ros_env, tmp_path, monk
         monkeypatch.setenv(k, ros_env[k])
     import hashlib
 
-    import rclpy
-    from geometry_msgs.msg import PolygonStamped, TwistStamped, WrenchStamped
+    from geometry_msgs.msg import PolygonStamped, WrenchStamped
 
-    from pipeline_servo.nodes.common import COMMAND_QOS, stamp_to_ns
+    from pipeline_servo.nodes.common import stamp_to_ns
 
     runs = []
     for render_process in ("false", "true"):
         out = tmp_path / render_process
         out.mkdir()
-        ctx = rclpy.Context()
-        rclpy.init(context=ctx, domain_id=int(ros_env["ROS_DOMAIN_ID"]))
-        node = rclpy.create_node("render_probe", context=ctx)
-        pub_b = node.create_publisher(PolygonStamped, "/pipeline/borders", COMMAND_QOS)
-        pub_w = node.create_publisher(WrenchStamped, "/control/wrench", COMMAND_QOS)
-        node.create_publisher(TwistStamped, "/servo/velocity_ref", COMMAND_QOS)
+        ctx, node, pub_b, pub_w, _ = _probe_node(ros_env, "render_probe")
         images: dict[int, str] = {}
 
         def on_image(m, images=images, pub_b=pub_b):
