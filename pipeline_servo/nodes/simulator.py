@@ -9,7 +9,11 @@ saturation is counted and reported.
 
 Published (``CONTRACT.md``): ``/camera/image_raw`` (bgr8, or ``/camera/image_raw/compressed``
 with ``image_transport: compressed``) and ``/camera/camera_info`` (K, D plumb_bob) at
-``camera_rate_hz``, rendered by ``vision.render.Renderer``; ``/imu/data`` at ``imu_rate_hz``
+``camera_rate_hz``, rendered by ``vision.render.Renderer`` (in this process: with a camera
+latency the frame of a step is drawn after the step's sensors are out, while the controllers
+compute; or, ``render_process: true``, in a child process, ``sim.render_process``, the same
+images, each published once it is back and at the latest before the lockstep waits for its
+borders); ``/imu/data`` at ``imu_rate_hz``
 (orientation of B w.r.t. NED, Ω in B; ``sim.sensors.Imu``); ``/dvl/twist`` at ``dvl_rate_hz``
 (V over ground in B, noise, bias, latency, dropouts; ``sim.sensors.Dvl``); ``/sim/ground_truth``
 (nav_msgs/Odometry: pose of B in NED, twist in B) at ``ground_truth_rate_hz``, ``/clock`` at
@@ -40,7 +44,8 @@ Recording. At every control tick a row of the run-record table (``tools.run_summ
 true pose and velocities, the outer loop's ``/servo/U``, ``/servo/q``, ``/servo/delta1`` and
 ``/servo/velocity_ref``, the commanded wrench, the camera centre's lateral and height errors
 (``sim.pipe_geometry.lateral_and_height_errors`` w.r.t. ``desired_distance(|q_star|)``) and
-whether the latest borders were a detection. In lockstep, once the tick's wrench is in, the
+whether the borders of the last image the lockstep waited for were a detection (realtime: the
+latest borders received), so that the record does not depend on delivery times. In lockstep, once the tick's wrench is in, the
 simulator also waits (≤ ``SERVO_WAIT_S``) for the outer loop's ``/servo/*`` of that tick when an
 outer loop publishes them, so the record does not depend on delivery order. With
 ``record_servo_topics: false`` the simulator does not subscribe to ``/servo/*`` at all and leaves
