@@ -46,8 +46,9 @@ true pose and velocities, the outer loop's ``/servo/U``, ``/servo/q``, ``/servo/
 (``sim.pipe_geometry.lateral_and_height_errors`` w.r.t. ``desired_distance(|q_star|)``) and
 whether the borders of the last image the lockstep waited for were a detection (realtime: the
 latest borders received), so that the record does not depend on delivery times. In lockstep,
-once the tick's wrench is in, the simulator also waits (≤ ``SERVO_WAIT_S``) for the outer loop's ``/servo/*`` of that tick when an
-outer loop publishes them, so the record does not depend on delivery order. With
+once the tick's wrench is in, the simulator also waits (≤ ``SERVO_WAIT_S``) for the outer
+loop's ``/servo/*`` of that tick when an outer loop publishes them, so the record does not
+depend on delivery order. With
 ``record_servo_topics: false`` the simulator does not subscribe to ``/servo/*`` at all and leaves
 those columns empty: the outer loop then keeps its own record (its ``record_csv``), which
 ``sim_loop.sh`` merges into this one by stamp (``tools.run_summary.merge_servo_record``). After
