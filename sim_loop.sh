@@ -211,8 +211,8 @@ trap - EXIT
 end_wall=$(date +%s.%N)
 
 # Each process's outcome (tools.run_summary.process_outcome): ok (0, or 130 after SIGINT), a
-# teardown crash (SIGSEGV/SIGABRT after it logged that its outputs were complete: reported, the
-# run stands) or failed.
+# teardown crash or hang (SIGSEGV/SIGABRT, or SIGKILL after the 5 s grace, once it had logged
+# that its outputs were complete: reported in teardown_crashes, the run stands) or failed.
 python - "$out/processes.json" "$reason" "$start_wall" "$end_wall" "$out/logs" \
   "${rc[simulator]}" "${rc[line_detector]}" "${rc[outer_loop]}" "${rc[inner_loop]}" \
   "${cpu[line_detector]}" "${cpu[outer_loop]}" "${cpu[inner_loop]}" <<'EOF'
@@ -226,10 +226,11 @@ outcome = {}
 for n, c in zip(names, codes):
     log = Path(logs) / f"{n}.log"
     outcome[n] = process_outcome(c, log.read_text(errors="replace") if log.exists() else "")
-crashes = [n for n in names if outcome[n] == "teardown_crash"]
+crashes = [n for n in names if outcome[n] in ("teardown_crash", "teardown_hang")]
 for n in crashes:
-    print(f"sim_loop.sh: {n} crashed (exit {codes[names.index(n)]}) in the middleware's "
-          "teardown, after its outputs were complete: reported, the run stands", file=sys.stderr)
+    print(f"sim_loop.sh: {n} {outcome[n].split('_')[1]} (exit {codes[names.index(n)]}) in the "
+          "middleware's teardown, after its outputs were complete: reported, the run stands",
+          file=sys.stderr)
 json.dump({"ok": not reason and "failed" not in outcome.values(), "reason": reason or None,
            "wall_time_s": float(t1) - float(t0),
            "exit_status": dict(zip(names, codes)), "outcome": outcome,

@@ -254,3 +254,26 @@ def test_rclpy_executor_fallback_serves_parameters_and_exits_0(graph):
         _kill_leftovers(procs)
     assert rc == 0, err
     assert "Traceback" not in err, err
+
+
+@pytest.mark.parametrize("hang", [True, False])
+def test_teardown_guard_exits_when_the_teardown_hangs(hang):
+    """``teardown_guard``: a teardown that hangs past the timeout ends the process with the exit
+    status it was going to have, saying so; one that finishes in time changes nothing."""
+    code = (
+        "import sys, time\n"
+        "from pipeline_servo.nodes.common import teardown_guard\n"
+        "with teardown_guard('probe', lambda: 3, timeout_s=0.5):\n"
+        f"    time.sleep({30.0 if hang else 0.1})\n"
+        "print('after the teardown')\n"
+        "sys.exit(5)\n"
+    )
+    t0 = time.monotonic()
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                       timeout=20.0, cwd=ROOT)
+    if hang:
+        assert p.returncode == 3 and time.monotonic() - t0 < 10.0
+        assert "probe: middleware teardown did not finish in 0.5 s" in p.stderr
+        assert "after the teardown" not in p.stdout
+    else:
+        assert p.returncode == 5 and "after the teardown" in p.stdout and p.stderr == ""

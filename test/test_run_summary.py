@@ -255,7 +255,9 @@ def test_plot_run_writes_the_three_figures_and_the_errors(tmp_path):
     (-11, f"x: {rs.OUTPUTS_CLOSED}", "teardown_crash"),  # SIGSEGV seen from Python
     (139, "the run was still going", "failed"),  # a crash before its outputs were complete
     (1, f"x: {rs.OUTPUTS_CLOSED}", "failed"),  # an error exit is a failure whatever the log
-    (137, f"x: {rs.OUTPUTS_CLOSED}", "failed"),  # SIGKILL: it did not end by itself
+    (137, f"x: {rs.OUTPUTS_CLOSED}", "teardown_hang"),  # SIGKILL after the outputs closed
+    (137, "still running", "failed"),  # SIGKILL before: it hung in the run
+    (-11, "", "failed"),
 ])
 def test_process_outcome(status, log, expected):
     assert rs.process_outcome(status, log) == expected

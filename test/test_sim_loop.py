@@ -92,9 +92,9 @@ def test_sim_loop_lockstep_meets_the_criteria(scenario, tmp_path):
     # complete (a rare upstream race, reported as such: tools.run_summary.process_outcome)
     procs = summary["processes"]
     for name, rc in procs["exit_status"].items():
-        assert rc == 0 or procs["outcome"][name] == "teardown_crash", procs
+        assert rc == 0 or procs["outcome"][name] in ("teardown_crash", "teardown_hang"), procs
     assert procs["teardown_crashes"] == [n for n, o in procs["outcome"].items()
-                                         if o == "teardown_crash"]
+                                         if o in ("teardown_crash", "teardown_hang")]
     for name in ("run.csv", "plots/fig10_U_q.png", "plots/fig11_delta1.png",
                  "plots/fig12_wrench.png"):
         assert (out / name).stat().st_size > 0, name

@@ -17,6 +17,7 @@ from __future__ import annotations
 import math
 import os
 import sys
+import threading
 import time
 from array import array as _byte_array_of
 from collections import deque
@@ -998,6 +999,41 @@ class MessagePump:
 
 
 # ======================================================================== main helper
+TEARDOWN_TIMEOUT_S = 3.0
+"""Longest wall time the middleware teardown (``destroy_node``, ``rclpy`` shutdown) may take
+before the process exits without it (:func:`teardown_guard`); below the 5 s ``sim_loop.sh``
+grants a node after SIGINT."""
+
+
+class teardown_guard:  # noqa: N801 - used as a context manager, like contextlib's helpers
+    """Watchdog over the middleware teardown of a node whose outputs are complete.
+
+    Rarely, rclpy/Fast DDS's shutdown hangs (or crashes; that cannot be guarded). If the block has
+    not finished after ``timeout_s`` of wall time, the process says so on stderr and exits at
+    once with ``exit_status()`` (``os._exit``: the outputs were closed before, see
+    ``tools.run_summary.OUTPUTS_CLOSED``).
+    """
+
+    def __init__(self, name: str, exit_status: Callable[[], int],
+                 timeout_s: float = TEARDOWN_TIMEOUT_S) -> None:
+        self._name, self._status, self._timeout = name, exit_status, timeout_s
+        self._timer = threading.Timer(timeout_s, self._expired)
+        self._timer.daemon = True
+
+    def _expired(self) -> None:
+        print(f"{self._name}: middleware teardown did not finish in {self._timeout} s: "
+              "exiting without it", file=sys.stderr, flush=True)
+        sys.stdout.flush()
+        os._exit(self._status())
+
+    def __enter__(self) -> teardown_guard:
+        self._timer.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._timer.cancel()
+
+
 SPIN_ENV = "PIPELINE_SERVO_SPIN"
 """Environment variable choosing the loop of :func:`run_node`: ``pump`` (default,
 :class:`MessagePump`) or ``executor`` (rclpy's ``SingleThreadedExecutor``, public API only — the
@@ -1049,11 +1085,13 @@ def run_node(factory: Callable[..., Node], argv: list[str] | None = None) -> int
                 except Exception as e:  # shutting down: report, never mask the exit status
                     print(f"close_outputs: {e}", file=sys.stderr)
             print(f"{node.get_name()}: {OUTPUTS_CLOSED}", file=sys.stderr, flush=True)
-            try:
-                node.destroy_node()
-            except Exception as e:  # shutting down: report, never mask the exit status
-                print(f"destroy_node: {e}", file=sys.stderr)
-        rclpy.try_shutdown()
+        with teardown_guard(args[0] if node is None else node.get_name(), lambda: rc):
+            if node is not None:
+                try:
+                    node.destroy_node()
+                except Exception as e:  # shutting down: report, never mask the exit status
+                    print(f"destroy_node: {e}", file=sys.stderr)
+            rclpy.try_shutdown()
     return rc
 
 

@@ -112,6 +112,7 @@ from pipeline_servo.nodes.common import (
     sensor_qos,
     stamp_to_ns,
     stamped_vectors,
+    teardown_guard,
     wrench_from_msg,
 )
 from pipeline_servo.sim import dynamics, thrusters
@@ -1010,11 +1011,13 @@ def main(argv: list[str] | None = None) -> int:
             node.stop_render_process()
             if node._written:
                 print(f"simulator: {OUTPUTS_CLOSED}", file=sys.stderr, flush=True)
-            try:
-                node.destroy_node()
-            except Exception as e:  # shutting down: report, keep the exit status
-                print(f"simulator: destroy_node: {e}", file=sys.stderr)
-        rclpy.try_shutdown()
+        with teardown_guard("simulator", lambda: rc):
+            if node is not None:
+                try:
+                    node.destroy_node()
+                except Exception as e:  # shutting down: report, keep the exit status
+                    print(f"simulator: destroy_node: {e}", file=sys.stderr)
+            rclpy.try_shutdown()
     return rc
 
 

@@ -77,15 +77,20 @@ def process_outcome(exit_status: int, log_text: str) -> str:
 
     ``"ok"``: status 0, or 130 (stopped by SIGINT before it could exit 0). ``"teardown_crash"``:
     killed by SIGABRT or SIGSEGV (status ``128 + n`` from a shell, ``-n`` from Python) *after*
-    it logged :data:`OUTPUTS_CLOSED` — everything it had to write was written, the crash lies in
-    rclpy/Fast DDS's own shutdown (a known, rare race) and changes nothing of the run; it is
-    reported, not hidden. Anything else: ``"failed"``.
+    it logged :data:`OUTPUTS_CLOSED`; ``"teardown_hang"``: killed by SIGKILL after that line (it
+    did not exit within the grace period ``sim_loop.sh`` gives after SIGINT). Either way
+    everything it had to write was written; the fault lies in rclpy/Fast DDS's own shutdown (a
+    known, rare race) and changes nothing of the run; it is reported, not hidden. Anything
+    else: ``"failed"``.
     """
     if exit_status in (0, 130):
         return "ok"
     signal_no = exit_status - 128 if exit_status > 128 else -exit_status
-    if signal_no in TEARDOWN_SIGNALS and OUTPUTS_CLOSED in log_text:
-        return "teardown_crash"
+    if OUTPUTS_CLOSED in log_text:
+        if signal_no in TEARDOWN_SIGNALS:
+            return "teardown_crash"
+        if signal_no == 9:
+            return "teardown_hang"
     return "failed"
 
 
