@@ -135,35 +135,29 @@ def quat_to_R(q: ArrayLike) -> Mat3:
 
 def R_to_quat(R: ArrayLike) -> Quat:
     """Quaternion ``(x, y, z, w)`` with ``w >= 0`` of a rotation matrix (Shepperd's method)."""
-    M = np.asarray(R, dtype=float)
-    tr = np.trace(M)
+    return quat_of_rows(tuple(np.asarray(R, dtype=float).reshape(9).tolist()))
+
+
+def quat_of_rows(M: tuple[float, ...]) -> Quat:
+    """:func:`R_to_quat` of a row-major 9-tuple of floats (the simulator's per-sample path)."""
+    m00, m01, m02, m10, m11, m12, m20, m21, m22 = M
+    tr = m00 + m11 + m22
     if tr > 0.0:
-        s = 2.0 * np.sqrt(tr + 1.0)
-        w = 0.25 * s
-        x = (M[2, 1] - M[1, 2]) / s
-        y = (M[0, 2] - M[2, 0]) / s
-        z = (M[1, 0] - M[0, 1]) / s
-    elif M[0, 0] > M[1, 1] and M[0, 0] > M[2, 2]:
-        s = 2.0 * np.sqrt(1.0 + M[0, 0] - M[1, 1] - M[2, 2])
-        w = (M[2, 1] - M[1, 2]) / s
-        x = 0.25 * s
-        y = (M[0, 1] + M[1, 0]) / s
-        z = (M[0, 2] + M[2, 0]) / s
-    elif M[1, 1] > M[2, 2]:
-        s = 2.0 * np.sqrt(1.0 + M[1, 1] - M[0, 0] - M[2, 2])
-        w = (M[0, 2] - M[2, 0]) / s
-        x = (M[0, 1] + M[1, 0]) / s
-        y = 0.25 * s
-        z = (M[1, 2] + M[2, 1]) / s
+        s = 2.0 * math.sqrt(tr + 1.0)
+        w, x, y, z = 0.25 * s, (m21 - m12) / s, (m02 - m20) / s, (m10 - m01) / s
+    elif m00 > m11 and m00 > m22:
+        s = 2.0 * math.sqrt(1.0 + m00 - m11 - m22)
+        w, x, y, z = (m21 - m12) / s, 0.25 * s, (m01 + m10) / s, (m02 + m20) / s
+    elif m11 > m22:
+        s = 2.0 * math.sqrt(1.0 + m11 - m00 - m22)
+        w, x, y, z = (m02 - m20) / s, (m01 + m10) / s, 0.25 * s, (m12 + m21) / s
     else:
-        s = 2.0 * np.sqrt(1.0 + M[2, 2] - M[0, 0] - M[1, 1])
-        w = (M[1, 0] - M[0, 1]) / s
-        x = (M[0, 2] + M[2, 0]) / s
-        y = (M[1, 2] + M[2, 1]) / s
-        z = 0.25 * s
-    q = np.array([x, y, z, w])
-    q /= np.linalg.norm(q)
-    return -q if q[3] < 0.0 else q
+        s = 2.0 * math.sqrt(1.0 + m22 - m00 - m11)
+        w, x, y, z = (m10 - m01) / s, (m02 + m20) / s, (m12 + m21) / s, 0.25 * s
+    n = math.sqrt(x * x + y * y + z * z + w * w)
+    if w < 0.0:
+        n = -n
+    return np.array([x / n, y / n, z / n, w / n])
 
 
 def reorthonormalize(R: ArrayLike) -> Mat3:

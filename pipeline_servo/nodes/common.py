@@ -21,7 +21,8 @@ import threading
 import time
 from array import array as _byte_array_of
 from collections import deque
-from collections.abc import Callable, Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import Any
 
@@ -1005,7 +1006,9 @@ before the process exits without it (:func:`teardown_guard`); below the 5 s ``si
 grants a node after SIGINT."""
 
 
-class teardown_guard:  # noqa: N801 - used as a context manager, like contextlib's helpers
+@contextmanager
+def teardown_guard(name: str, exit_status: Callable[[], int],
+                   timeout_s: float = TEARDOWN_TIMEOUT_S) -> Iterator[None]:
     """Watchdog over the middleware teardown of a node whose outputs are complete.
 
     Rarely, rclpy/Fast DDS's shutdown hangs (or crashes; that cannot be guarded). If the block has
@@ -1013,25 +1016,19 @@ class teardown_guard:  # noqa: N801 - used as a context manager, like contextlib
     once with ``exit_status()`` (``os._exit``: the outputs were closed before, see
     ``tools.run_summary.OUTPUTS_CLOSED``).
     """
-
-    def __init__(self, name: str, exit_status: Callable[[], int],
-                 timeout_s: float = TEARDOWN_TIMEOUT_S) -> None:
-        self._name, self._status, self._timeout = name, exit_status, timeout_s
-        self._timer = threading.Timer(timeout_s, self._expired)
-        self._timer.daemon = True
-
-    def _expired(self) -> None:
-        print(f"{self._name}: middleware teardown did not finish in {self._timeout} s: "
-              "exiting without it", file=sys.stderr, flush=True)
+    def expired() -> None:
+        print(f"{name}: middleware teardown did not finish in {timeout_s} s: exiting without it",
+              file=sys.stderr, flush=True)
         sys.stdout.flush()
-        os._exit(self._status())
+        os._exit(exit_status())
 
-    def __enter__(self) -> teardown_guard:
-        self._timer.start()
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self._timer.cancel()
+    timer = threading.Timer(timeout_s, expired)
+    timer.daemon = True
+    timer.start()
+    try:
+        yield
+    finally:
+        timer.cancel()
 
 
 SPIN_ENV = "PIPELINE_SERVO_SPIN"

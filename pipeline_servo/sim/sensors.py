@@ -21,7 +21,6 @@ DVL (Sec. 3: "the DVL measures the translational velocity V"), sampled at ``rate
 
 from __future__ import annotations
 
-import math
 from collections import deque
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -30,7 +29,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike
 
-from pipeline_servo.geometry import Mat3, Quat, Vec3
+from pipeline_servo.geometry import Mat3, Quat, Vec3, quat_of_rows
 from pipeline_servo.sim.dynamics import _exp3, _mm3  # float-tuple kernels (per-sample path)
 
 
@@ -121,31 +120,6 @@ class ImuSample:
     angular_velocity_var: float
 
 
-def _quat(M: tuple[float, ...]) -> Quat:
-    """Unit quaternion ``(x, y, z, w)``, ``w >= 0``, of a row-major rotation 9-tuple.
-
-    Shepperd's method on floats, as :func:`pipeline_servo.geometry.R_to_quat` computes it.
-    """
-    m00, m01, m02, m10, m11, m12, m20, m21, m22 = M
-    tr = m00 + m11 + m22
-    if tr > 0.0:
-        s = 2.0 * math.sqrt(tr + 1.0)
-        w, x, y, z = 0.25 * s, (m21 - m12) / s, (m02 - m20) / s, (m10 - m01) / s
-    elif m00 > m11 and m00 > m22:
-        s = 2.0 * math.sqrt(1.0 + m00 - m11 - m22)
-        w, x, y, z = (m21 - m12) / s, 0.25 * s, (m01 + m10) / s, (m02 + m20) / s
-    elif m11 > m22:
-        s = 2.0 * math.sqrt(1.0 + m11 - m00 - m22)
-        w, x, y, z = (m02 - m20) / s, (m01 + m10) / s, 0.25 * s, (m12 + m21) / s
-    else:
-        s = 2.0 * math.sqrt(1.0 + m22 - m00 - m11)
-        w, x, y, z = (m10 - m01) / s, (m02 + m20) / s, (m12 + m21) / s, 0.25 * s
-    n = math.sqrt(x * x + y * y + z * z + w * w)
-    if w < 0.0:
-        n = -n
-    return np.array([x / n, y / n, z / n, w / n])
-
-
 class Imu:
     """Stateful IMU simulator (gyro bias and random generator are its state)."""
 
@@ -193,7 +167,7 @@ class Imu:
         self.samples += 1
         return ImuSample(
             stamp_s=t,
-            orientation=_quat(M),
+            orientation=quat_of_rows(M),
             R=np.array(M).reshape(3, 3),
             angular_velocity=w + self._bias + n_w,
             orientation_var=p.attitude_noise_std**2,
