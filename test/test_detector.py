@@ -515,15 +515,21 @@ def _wrong_detections(frames, cam, overrides, max_px_at_640=3.0):
     return n
 
 
+def _assert_no_wrong_but_without(frames, cam, old_overrides, min_old_wrong):
+    """No wrong detection on ``frames`` with the defaults, but at least ``min_old_wrong`` with
+    ``old_overrides`` (the test can fail: the parameter it is about does the work)."""
+    n_wrong = {"new": _wrong_detections(frames, cam, {}),
+               "old": _wrong_detections(frames, cam, old_overrides)}
+    assert n_wrong["new"] == 0, n_wrong
+    assert n_wrong["old"] >= min_old_wrong, n_wrong
+
+
 def test_a_border_is_not_paired_with_its_shadow_edge():
     # sand, moderate turbidity, pipe partly in view at 1.1 and 1.3 m (benchmark frames, 640x480):
     # the visible border paired with the soft edge of the pipe's shadow on the floor
     frames = _bench_frames((206, 1301), CAM)
     assert all(res.truth.in_view for res in frames)
-    n_wrong = {"new": _wrong_detections(frames, CAM, {}),
-               "old": _wrong_detections(frames, CAM, {"pair_min_sharpness": 0.0})}
-    assert n_wrong["new"] == 0, n_wrong
-    assert n_wrong["old"] >= 2, n_wrong  # the test can fail
+    _assert_no_wrong_but_without(frames, CAM, {"pair_min_sharpness": 0.0}, 2)
 
 
 def test_a_border_is_not_paired_with_a_grout_line():
@@ -531,10 +537,7 @@ def test_a_border_is_not_paired_with_a_grout_line():
     # edge) paired with the sharp, weak side of a grout line
     frames = _bench_frames((91, 271, 518, 1169), CAM)
     assert all(res.truth.in_view for res in frames)
-    n_wrong = {"new": _wrong_detections(frames, CAM, {}),
-               "old": _wrong_detections(frames, CAM, {"thin_partner_sharpness": 10.0})}
-    assert n_wrong["new"] == 0, n_wrong
-    assert n_wrong["old"] >= 3, n_wrong  # the test can fail
+    _assert_no_wrong_but_without(frames, CAM, {"thin_partner_sharpness": 10.0}, 3)
 
 
 def test_a_border_is_not_paired_with_an_edge_inside_the_pipe_at_320x240():
@@ -543,10 +546,7 @@ def test_a_border_is_not_paired_with_an_edge_inside_the_pipe_at_320x240():
     # pair (and, frame 273, a band of stones without a pipe)
     cam = CameraModel.default(320, 240)
     frames = _bench_frames((15, 23, 48, 270, 273, 658), cam)
-    n_bad = {"new": _wrong_detections(frames, cam, {}),
-             "old": _wrong_detections(frames, cam, {"band_min_outer_salience": 0.0})}
-    assert n_bad["new"] == 0, n_bad
-    assert n_bad["old"] >= 4, n_bad  # the test can fail
+    _assert_no_wrong_but_without(frames, cam, {"band_min_outer_salience": 0.0}, 4)
 
 
 # far, faint pipes (2.2-3.9 m, 34-59 px wide at 640x480; benchmark frames): gravel and sand in
@@ -615,10 +615,7 @@ def test_projection_search_is_off_at_320x240():
     cam = CameraModel.default(320, 240)
     frames = _bench_frames((548, 635, 741, 1126), cam)
     assert all(res.truth.in_view for res in frames)
-    n_wrong = {"new": _wrong_detections(frames, cam, {}),
-               "old": _wrong_detections(frames, cam, {"proj_min_image_width": 0})}
-    assert n_wrong["new"] == 0, n_wrong
-    assert n_wrong["old"] >= 3, n_wrong  # the test can fail
+    _assert_no_wrong_but_without(frames, cam, {"proj_min_image_width": 0}, 3)
 
 
 def test_projection_search_invents_no_pipe_on_no_pipe_frames():

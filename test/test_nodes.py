@@ -524,12 +524,7 @@ def test_outer_loop_runtime_gain_change_is_used(ctx):
     try:
         res = rig.node.set_parameters([Parameter("k_u", value=2.0), Parameter("v_r", value=0.3)])
         assert all(r.successful for r in res)
-        p_C, eul = POSE
-        R = euler_to_R(*eul)
-        msg = common.polygon_from_borders(common.make_header(SEC, "c"),
-                                          border_points(Pipeline(), p_C, R))
-        rig.pub("/pipeline/borders", msg)
-        rig.settle(0.05)
+        msg, R, _ = _send_pose_borders(rig, SEC)
         rig.pub("/imu/data", imu(SEC, R, (0.0, 0.0, 0.0)), common.SENSOR_QOS)
         vel = rig.got["/servo/velocity_ref"]
         rig.wait(lambda: len(vel) >= 1)
