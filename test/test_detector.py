@@ -678,3 +678,30 @@ def test_polish_is_off_at_640(fixed_results):
         assert d.status == det.status, (name, pose)
         if det.borders is not None:
             np.testing.assert_array_equal(d.borders, det.borders)
+
+
+def test_a_sharp_border_beside_a_soft_shadow_edge_is_no_thin_line_side():
+    # close pipes on gravel (benchmark frames, 640x480, 1.2 and 1.4 m): a sharp border has the
+    # soft edge of the pipe's shadow (or shading) 5-12 px beside it, with the opposite step,
+    # which made it the side of a "thin line"; both sides of a real thin line are blurred alike
+    frames = _bench_frames((130, 1262), CAM)
+    assert all(res.truth.fully_in_view for res in frames)
+    found = {name: _correct_detections(frames, kw, name)
+             for name, kw in (("new", {}), ("old", {"thin_line_twin_sharpness_ratio": 0.0}))}
+    assert found["new"] == 2 and found["old"] == 0, found  # the test can fail
+
+
+def test_colour_steps_keep_grey_pairs_whose_grey_step_flips_on_gravel():
+    # close pipes on gravel (benchmark frames, 640x480, 0.8 and 0.9 m): one border's grey step
+    # flips sign along it (the pipe is between bright and dark stones), so the grey step-sign
+    # test rejected the true pair; in the colour-opponent channel the step keeps its sign
+    frames = _bench_frames((387, 846), CAM)
+    assert all(res.truth.fully_in_view for res in frames)
+    found = {name: _correct_detections(frames, kw, name)
+             for name, kw in (("new", {}), ("old", {"colour_step_consistency": 2.0}))}
+    assert found["new"] == 2 and found["old"] == 0, found  # the test can fail
+    # a line crossing a true border at a few degrees (its grey step flips where it leaves the
+    # border) has the pipe on one side of its colour side windows; the colour steps are taken
+    # next to the edge, where they flip too (sand, clear water, 320x240)
+    cam = CameraModel.default(320, 240)
+    assert _wrong_detections(_bench_frames((695,), cam), cam, {}) == 0

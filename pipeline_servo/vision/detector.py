@@ -228,6 +228,12 @@ class DetectorParams:
     thin_line_max_px: float = _p(
         12.0, 0.0, 100.0, "two near-parallel (≤ 2°) opposite-polarity edges closer than this "
         "are the sides of a thin line (grout, rope, cable): both rejected (0 = off)")
+    thin_line_twin_sharpness_ratio: float = _p(
+        0.4, 0.0, 1.0, "an opposite-polarity twin counts (thin_line_max_px) only if it is at "
+        "least this fraction as sharp as the line: the two sides of one thin line are blurred "
+        "alike (tiles, benchmark at 640×480: ratio ≥ 0.5), while a sharp pipe border next to "
+        "the soft edge of its own shadow or of shading has a twin 0.15–0.4 as sharp; 0 = "
+        "every twin counts")
     reject_enclosing_pairs: bool = _p(
         True, None, None, "reject a pair that encloses another good near-parallel line (the "
         "pair would be a border and a shadow edge around the other border)")
@@ -255,6 +261,14 @@ class DetectorParams:
         0.5, 0.0, 1.0, "grey channel: min |median(step)| / median(|step|) of both borders of a "
         "pair (1 = the step keeps its sign all along the border; an edge chained from unrelated "
         "stones flips it at random; 0 = off)")
+    colour_step_consistency: float = _p(
+        0.8, 0.0, 2.0, "colour images: a grey pair that fails grey_step_consistency is still "
+        "accepted when, in the colour-opponent channel (colour_weights), both borders' steps "
+        "across the grey-refined lines keep their sign with the pipe on the colour_polarity "
+        "side (min median(polarity × step towards the pipe) / median(|step|) over 16 stations "
+        "of each border, and median |step| ≥ min_step_contrast): a brown pipe on gravel is "
+        "between the bright and the dark stones in grey, so its grey step flips along the "
+        "border, but it is redder than every stone (> 1 = off)")
     band_check_confidence: float = _p(
         0.8, 0.0, 1.0, "the band-profile tests (band_*) check pairs of at most this "
         "confidence (1 = every pair): a confident pair of long, well-supported borders is "
@@ -569,6 +583,8 @@ class LineDetector:
         self.params = params if params is not None else DetectorParams()
         self.camera = camera if camera is not None else CameraModel.default()
         self._track: _Track | None = None
+        self._colour_src: NDArray[np.uint8] | None = None
+        self._colour_f: NDArray[np.float32] | None = None
         cam = self.camera
         self._distorted = cam.has_distortion
         ref = self.params.pixel_scale_width
@@ -593,6 +609,8 @@ class LineDetector:
         self._grey_small = self._small
         colour = (image[:, :, :3] if p.colour_fallback and image.ndim == 3
                   and image.shape[2] in (3, 4) else None)
+        self._colour_src = colour  # for _colour_steps_consistent (computed when needed)
+        self._colour_f = None
         det: Detection | None = None
         channel = "grey"
         if p.tracking and self._track is not None:
@@ -1156,7 +1174,12 @@ class LineDetector:
         return bool(-0.5 <= u <= cam.width - 0.5 and -0.5 <= v <= cam.height - 0.5)
 
     def _is_thin_line_side(self, m: _Measured, cands: list[_Measured]) -> bool:
-        """Whether ``m`` has an opposite-polarity twin within ``thin_line_max_px`` (see params)."""
+        """Whether ``m`` has an opposite-polarity twin within ``thin_line_max_px`` (see params).
+
+        The twin must be at least ``thin_line_twin_sharpness_ratio`` as sharp as ``m``: both
+        sides of a thin line have the same blur; a pipe border's soft shadow edge beside it is
+        no twin (but the border is the shadow edge's sharp twin, so that edge is rejected).
+        """
         p = self.params
         if p.thin_line_max_px <= 0:
             return False
@@ -1170,6 +1193,8 @@ class LineDetector:
             dist = float(k.line[:2] @ mid + k.line[2])
             if not 1.0 < abs(dist) < p.thin_line_max_px:
                 continue
+            if k.sharpness < p.thin_line_twin_sharpness_ratio * m.sharpness:
+                continue  # a soft shadow or shading edge beside a sharp edge, not a thin line
             same_dir = float(k.line[:2] @ m.line[:2]) > 0
             if (k.step if same_dir else -k.step) * m.step < 0:
                 return True
@@ -1228,6 +1253,42 @@ class LineDetector:
         d_1 = float(np.median(pol * (v[0] - v[1])))
         d_2 = float(np.median(pol * (v[0] - v[2])))
         return d_1 >= ratio * m1.abs_step and d_2 >= ratio * m2.abs_step
+
+    def _colour_steps_consistent(self, m1: _Measured, m2: _Measured) -> bool:
+        """Whether a grey pair's borders keep one colour step sign (``colour_step_consistency``).
+
+        At 16 stations along each border's inlier span (3 samples along it), the mean of the
+        colour-opponent channel in the side windows (:meth:`_side_windows`) towards the other
+        border minus the mean away from it, times ``colour_polarity``: its median over its
+        median absolute value must reach ``colour_step_consistency`` and its median absolute
+        value ``min_step_contrast``, for both borders. ``False`` on mono input.
+        """
+        p = self.params
+        if p.colour_step_consistency > 1.0 or self._colour_src is None:
+            return False
+        if self._colour_f is None:
+            self._colour_f = self._use_colour(self._colour_src).astype(np.float32)
+        near = self._side_windows()[0]
+        offs = np.linspace(1.0, near, max(2, math.ceil(near)))
+        pol = float(p.colour_polarity) or 1.0
+        t = (np.arange(16) + 0.5) / 16.0
+        for m, other in ((m1, m2), (m2, m1)):
+            c_o = other.ends.mean(axis=0)
+            n_in = m.line[:2] * math.copysign(1.0, float(m.line[:2] @ c_o + m.line[2]))
+            w = np.array([-n_in[1], n_in[0]])
+            st = m.ends[0][None, :] + t[:, None] * (m.ends[1] - m.ends[0])[None, :]
+            al = np.array([-1.0, 0.0, 1.0])
+            o = np.concatenate([offs, -offs])
+            P = (st[:, None, None, :] + o[None, :, None, None] * n_in[None, None, None, :]
+                 + al[None, None, :, None] * w[None, None, None, :])
+            Pi = self._to_image_px(P).astype(np.float32).reshape(16, -1, 2)
+            v = cv2.remap(self._colour_f, Pi, None, cv2.INTER_LINEAR,
+                          borderMode=cv2.BORDER_REPLICATE).reshape(16, 2, -1).mean(axis=2)
+            step = pol * (v[:, 0] - v[:, 1])
+            a = float(np.median(np.abs(step)))
+            if a < p.min_step_contrast or float(np.median(step)) < p.colour_step_consistency * a:
+                return False
+        return True
 
     def _band_profile(
         self, m1: _Measured, m2: _Measured, n_stations: int = 32
@@ -1478,8 +1539,9 @@ class LineDetector:
                 ratio = p.proj_interior_ratio if projected else p.colour_interior_ratio
                 if not self._coloured_interior(m1, m2, ratio):
                     continue
-            elif min(abs(m1.step) / max(m1.abs_step, 1e-6), abs(m2.step) / max(m2.abs_step, 1e-6)
-                     ) < p.grey_step_consistency:
+            elif (min(abs(m1.step) / max(m1.abs_step, 1e-6),
+                      abs(m2.step) / max(m2.abs_step, 1e-6)) < p.grey_step_consistency
+                  and not self._colour_steps_consistent(m1, m2)):
                 continue  # grey: a border whose step keeps flipping sign is chained texture
             return m1, m2, float(np.clip(conf, 0.0, 1.0))
         return None
