@@ -75,6 +75,7 @@ outer_loop:
     sync_with_camera: true
     feature_latency_s: 0.05   # = simulator camera_latency_s: borders used 50 ms after their image, propagated with the gyro
     borders_wait_s: 2.0   # lockstep on a loaded machine: wait longer for announced borders
+    max_waiting_ticks: 10   # lockstep: later ticks wait in order behind it (the borders come from the detector, the IMU samples from the simulator)
     rb_k: 0.3
     rb_mu: 1.6666666666666667
     rb_beta: 1.0
@@ -106,7 +107,7 @@ inner_loop:
     ref_timeout_s: 0.5
     dvl_timeout_s: 1.0
     imu_timeout_s: 0.5
-    imu_match_timeout_s: 0.2
+    imu_match_timeout_s: 2.0   # lockstep on a loaded machine: a tick waits this long for the previous tick's references
     max_dt_s: 0.1
     frame_id: base_link
     sensor_qos: reliable

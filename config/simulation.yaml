@@ -31,6 +31,7 @@ outer_loop:
     imu_timeout_s: 0.5            # no IMU this long -> zero references [s]
     sync_with_camera: true        # a tick waits for the borders of an announced image
     borders_wait_s: 0.1           # at most this long (wall clock) [s]
+    max_waiting_ticks: 1          # ticks that may wait in order for announced borders (a newer one serves the oldest)
     feature_latency_s: 0.0        # borders used from stamp + this on (0: when they arrive) [s]
     record_csv: ""                # the ticks' record, written at shutdown ('' = none)
     rb_k: 0.3                     # Rives-Borrelly comparison controller (Sec. 5.1)

@@ -354,16 +354,21 @@ def test_outer_loop_record_csv_holds_what_it_published(ctx, tmp_path):
         _outer(ctx, record_csv=str(tmp_path / "a_file" / "x.csv"))
 
 
+def _announce_image(rig: Rig, t0: int) -> tuple[tuple[float, float, float], np.ndarray, int]:
+    """Announce an image stamped ``t0`` (its ``camera_info``) seen from :data:`POSE`;
+    (camera centre, R, t0) for the IMU samples and borders that follow."""
+    p_C, eul = POSE
+    info = CameraInfo(header=common.make_header(t0, "camera"), width=640, height=480)
+    rig.pub("/camera/camera_info", info, common.SENSOR_QOS)
+    rig.settle(0.05)
+    return p_C, euler_to_R(*eul), t0
+
+
 def test_outer_loop_waits_for_announced_borders(ctx):
     """sync_with_camera: a tick at t waits for the borders of an image announced at s <= t."""
     rig = _outer_rig(ctx, sync_with_camera=True, borders_wait_s=3.0)
     try:
-        p_C, eul = POSE
-        R = euler_to_R(*eul)
-        t0 = 5 * SEC
-        info = CameraInfo(header=common.make_header(t0, "camera"), width=640, height=480)
-        rig.pub("/camera/camera_info", info, common.SENSOR_QOS)
-        rig.settle(0.05)
+        p_C, R, t0 = _announce_image(rig, 5 * SEC)
         rig.pub("/imu/data", imu(t0, R, (0.0, 0.0, 0.0)), common.SENSOR_QOS)
         rig.settle(0.3)
         vel = rig.got["/servo/velocity_ref"]
@@ -375,6 +380,68 @@ def test_outer_loop_waits_for_announced_borders(ctx):
         assert common.stamp_to_ns(vel[0].header.stamp) == t0
         assert rig.node.last_output is not None and rig.node.last_output.detected
         assert rig.node.mode == "servoing"
+    finally:
+        rig.close()
+
+
+@pytest.mark.parametrize("max_waiting", [1, 3])
+def test_outer_loop_later_ticks_wait_in_order_behind_announced_borders(ctx, max_waiting):
+    """Ticks arriving while one waits for announced borders queue behind it (up to
+    ``max_waiting_ticks``) and are served in order once the borders come, the oldest with them;
+    with 1 (the vehicle default) a newer tick serves the waiting one with the borders it has."""
+    rig = _outer_rig(ctx, sync_with_camera=True, borders_wait_s=3.0,
+                     max_waiting_ticks=max_waiting)
+    try:
+        p_C, R, t0 = _announce_image(rig, 5 * SEC)
+        vel = rig.got["/servo/velocity_ref"]
+        outputs = []
+        for k in range(3):
+            rig.pub("/imu/data", imu(t0 + k * 20_000_000, R, (0.0, 0.0, 0.0)),
+                    common.SENSOR_QOS)
+            rig.settle(0.1)
+            if rig.node.last_output is not None and (
+                    not outputs or outputs[-1] is not rig.node.last_output):
+                outputs.append(rig.node.last_output)
+        if max_waiting == 1:
+            # each newer tick served the waiting one without borders
+            assert [common.stamp_to_ns(v.header.stamp) for v in vel] == \
+                [t0, t0 + 20_000_000]
+            assert rig.node.counters["borders_wait_superseded"] == 2
+        else:
+            assert vel == []  # all three wait: the first for the image, the others behind it
+            assert len(rig.node._pending) == 3
+        rig.pub("/pipeline/borders", common.polygon_from_borders(
+            common.make_header(t0, "camera"), border_points(Pipeline(), p_C, R)))
+        rig.wait(lambda: len(vel) >= 3)
+        assert [common.stamp_to_ns(v.header.stamp) for v in vel] == \
+            [t0 + k * 20_000_000 for k in range(3)]
+        assert len(rig.node._pending) == 0
+        if max_waiting == 1:
+            assert rig.node.mode == "servoing"  # only the last tick had the borders
+        else:
+            assert rig.node.counters["borders_wait_superseded"] == 0
+            assert rig.node.counters["borders_wait_timeouts"] == 0
+            # the first tick used the image's borders: servoing references from t0 on
+            assert np.linalg.norm(vec(vel[0].twist.linear)) > 0.0
+    finally:
+        rig.close()
+
+
+def test_outer_loop_wait_timeout_serves_every_waiting_tick(ctx):
+    """When announced borders do not come within ``borders_wait_s``, the waiting ticks are
+    served in order with the borders they have, and the image is not waited for again."""
+    rig = _outer_rig(ctx, sync_with_camera=True, borders_wait_s=0.2, max_waiting_ticks=5)
+    try:
+        _, R, t0 = _announce_image(rig, 5 * SEC)
+        vel = rig.got["/servo/velocity_ref"]
+        rig.pub("/imu/data", imu(t0, R, (0.0, 0.0, 0.0)), common.SENSOR_QOS)
+        rig.pub("/imu/data", imu(t0 + 20_000_000, R, (0.0, 0.0, 0.0)), common.SENSOR_QOS)
+        rig.wait(lambda: len(vel) >= 2)
+        assert [common.stamp_to_ns(v.header.stamp) for v in vel] == [t0, t0 + 20_000_000]
+        assert rig.node.counters["borders_wait_timeouts"] == 1
+        rig.pub("/imu/data", imu(t0 + 40_000_000, R, (0.0, 0.0, 0.0)), common.SENSOR_QOS)
+        rig.wait(lambda: len(vel) >= 3)  # at once: the image was given up
+        assert rig.node.counters["borders_wait_timeouts"] == 1
     finally:
         rig.close()
 
@@ -397,7 +464,7 @@ def test_outer_loop_takes_a_waiting_announcement_before_a_tick(ctx):
         ws.wait(5 * SEC)
         assert ws.is_ready("subscription", 0)
         rig.node._on_imu(imu(t0, R, (0.0, 0.0, 0.0)))
-        assert rig.node._pending is not None  # waits for the borders of the image at t0
+        assert len(rig.node._pending) == 1  # waits for the borders of the image at t0
         rig.settle(0.2)
         vel = rig.got["/servo/velocity_ref"]
         assert vel == []

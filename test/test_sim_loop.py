@@ -109,6 +109,62 @@ def test_sim_loop_lockstep_meets_the_criteria(scenario, tmp_path):
     assert summary["passed"] and not failed
 
 
+def _renice_controllers(domain: str, niceness: int, deadline_s: float) -> set[str]:
+    """Lower the priority of the run's ``line_detector`` and ``outer_loop`` processes (found by
+    their ``ROS_DOMAIN_ID``) once they exist; the names of those reniced."""
+    done: dict[str, int] = {}
+    t_end = time.monotonic() + deadline_s
+    while len(done) < 2 and time.monotonic() < t_end:
+        for line in _domain_processes(domain):
+            pid, cmd = line.split(":", 1)
+            for name in ("line_detector", "outer_loop"):
+                if f"bin/{name} " in cmd and name not in done:
+                    try:
+                        os.setpriority(os.PRIO_PROCESS, int(pid), niceness)
+                        done[name] = int(pid)
+                    except OSError:
+                        pass
+        time.sleep(0.05)
+    return set(done)
+
+
+def test_sim_loop_lockstep_is_reproducible_under_load(tmp_path):
+    """Lockstep runs are deterministic for a seed: the same record, byte for byte, when the
+    detector and the outer loop are starved of CPU (reniced, with a busy process beside them),
+    so that their messages reach the other processes late and in other orders. The outer loop
+    then waits for announced borders with several ticks queued behind (``max_waiting_ticks``),
+    and the inner loop for late references (``imu_match_timeout_s``)."""
+    records = []
+    for k, loaded in enumerate((False, True)):
+        out = tmp_path / f"run{k}"
+        domain = str(10 + (os.getpid() + 11 + k) % 90)
+        cmd = [str(REPO / "sim_loop.sh"), "--scenario", "pool", "--duration", "8",
+               "--domain", domain, "--out", str(out)]
+        hog = None
+        if loaded:
+            hog = subprocess.Popen(["python3", "-c", "while True: pass"])
+        try:
+            proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE,
+                                    stderr=subprocess.STDOUT, text=True)
+            if loaded:
+                assert _renice_controllers(domain, 10, 30.0) == {"line_detector", "outer_loop"}
+            stdout, _ = proc.communicate(timeout=600)
+        finally:
+            if hog is not None:
+                hog.kill()
+                hog.wait()
+        summary = json.loads((out / "summary.json").read_text())
+        assert summary["simulator"]["ok"] and summary["simulator"]["finished"], stdout[-3000:]
+        assert summary["simulator"]["lockstep_timeouts"] == 0
+        for log in ("outer_loop.log", "inner_loop.log"):
+            text = (out / "logs" / log).read_text()
+            assert "tick served with older borders" not in text and \
+                "using the newest" not in text, text
+        records.append((out / "run.csv").read_bytes())
+    assert len(records[0]) > 1000
+    assert records[0] == records[1]
+
+
 def test_sim_loop_timing_synchronous_overrides_the_scenario(tmp_path):
     """``--timing synchronous``: no camera latency and the inner loop on the references of the
     same tick, whatever the scenario file says (its values are 50 ms and ``trigger: imu``)."""

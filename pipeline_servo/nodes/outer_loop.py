@@ -26,6 +26,11 @@ Sync (parameter ``sync_with_camera``): the camera's ``camera_info`` announces ev
 image stamped ``s ≤ t − L`` has been announced but its borders have not arrived yet, the tick
 at ``t`` waits for them (at most ``borders_wait_s`` of wall time, once per image), so that which
 image a tick uses does not depend on message delivery order: lockstep runs are reproducible.
+Ticks whose IMU samples arrive meanwhile wait behind it, in order, up to ``max_waiting_ticks``
+in all; one more serves the oldest with the borders it has (counted as
+``borders_wait_superseded``). On a vehicle 1 (the default) bounds the delay a late detector
+adds to the references to one tick; the lockstep scenarios allow more, because there the
+borders of another process may reach this one after the simulator's next IMU samples.
 Before a tick, the borders and ``camera_info`` messages already received are taken (the event
 loop takes subscriptions one after the other and may have passed them when they arrived): an
 announcement the simulator sent before the tick's IMU sample has reached this process before
@@ -152,6 +157,10 @@ PARAMS: tuple[ParamSpec, ...] = (
               "by camera_info with a stamp ≤ the tick's (reproducible lockstep)", read_only=True),
     ParamSpec("borders_wait_s", 0.1, "longest wall-clock wait for announced borders [s]",
               (0.0, 10.0)),
+    ParamSpec("max_waiting_ticks", 1, "ticks that may wait, in order, for announced borders; "
+              "one more serves the oldest with the borders it has (1 on a vehicle: at most one "
+              "tick of delay; more in lockstep, where the borders come from another process "
+              "than the IMU samples)", (1, 100)),
     ParamSpec("feature_latency_s", 0.0, "the borders of an image stamped s are used from the "
               "first tick at s + feature_latency_s on (propagated over it with the gyro); 0 on "
               "a vehicle (borders are used when they arrive); in lockstep the simulator's "
@@ -305,8 +314,10 @@ class OuterLoopNode(Node):
         self._last_imu: ImuSample | None = None
         self._announced: deque[int] = deque(maxlen=64)  # image stamps from camera_info
         self._given_up: set[int] = set()
-        self._pending: ImuSample | None = None
-        self._pending_since_ns = 0
+        # ticks waiting for announced borders, oldest first; the wait of the oldest started at
+        # _pending_since_ns (steady clock), None while nothing waits
+        self._pending: deque[ImuSample] = deque()
+        self._pending_since_ns: int | None = None
         if self._mode == MODE_SERVO:
             self._set_mode(MODE_WAITING, "state reset")
 
@@ -351,9 +362,8 @@ class OuterLoopNode(Node):
                 return
             self._borders.clear()  # time jumped back: the IMU handler resets the rest
         self._borders.append((stamp, pts))
-        if self._pending is not None and stamp >= self._pending_wait_for():
-            imu, self._pending = self._pending, None
-            self._tick(imu)
+        if self._pending:
+            self._serve_pending()
 
     def _on_imu(self, msg: Imu | bytes) -> None:
         now_ns = self.get_clock().now().nanoseconds
@@ -383,17 +393,8 @@ class OuterLoopNode(Node):
         # before this IMU sample by the same sender has reached this process before it)
         take_waiting(self._sub_borders)
         take_waiting(self._sub_info)
-        if self._pending is not None:
-            # a newer tick while one waits for borders: the older one is served now
-            old, self._pending = self._pending, None
-            self.counters.inc("borders_wait_superseded")
-            self._tick(old)
-        if self._sync and self._missing_borders(imu.stamp_ns) is not None:
-            self._pending = imu
-            self._pending_since_ns = self._steady.now().nanoseconds
-            self._wait_timer.reset()
-            return
-        self._tick(imu)
+        self._pending.append(imu)
+        self._serve_pending()
 
     def _missing_borders(self, t_ns: int) -> int | None:
         """Newest announced image stamp ``≤ t − feature_latency`` whose borders are missing."""
@@ -403,27 +404,53 @@ class OuterLoopNode(Node):
                 self._given_up]
         return max(cand) if cand else None
 
-    def _pending_wait_for(self) -> int:
-        assert self._pending is not None
-        s = self._missing_borders(self._pending.stamp_ns)
-        return -1 if s is None else s
+    def _serve_pending(self) -> None:
+        """Serve the waiting ticks in order, up to the first that still waits for borders.
+
+        The oldest tick waits while an announced image it should use has no borders yet
+        (``sync_with_camera``), unless more than ``max_waiting_ticks`` wait: then it is served
+        with the borders it has. The wall-clock limit of a wait is :meth:`_on_wait_timer`'s.
+        """
+        while self._pending:
+            head = self._pending[0]
+            if self._sync and self._missing_borders(head.stamp_ns) is not None:
+                if len(self._pending) <= self._values["max_waiting_ticks"]:
+                    if self._pending_since_ns is None:
+                        self._pending_since_ns = self._steady.now().nanoseconds
+                        self._wait_timer.reset()
+                    return
+                self.counters.inc("borders_wait_superseded")
+            self._pending.popleft()
+            if self._pending_since_ns is not None:
+                self._pending_since_ns = None
+                self._wait_timer.cancel()
+            self._tick(head)
 
     def _on_wait_timer(self) -> None:
-        if self._pending is None:
+        if not self._pending or self._pending_since_ns is None:
             self._wait_timer.cancel()
             return
         waited = (self._steady.now().nanoseconds - self._pending_since_ns) * 1e-9
         if waited < self._values["borders_wait_s"]:
             return
-        s = self._missing_borders(self._pending.stamp_ns)
+        t_ns = self._pending[0].stamp_ns
+        s = self._missing_borders(t_ns)
         if s is not None:
-            self._given_up = {g for g in self._given_up if g in self._announced} | {s}
+            # every image this tick waits for is given up (the newest first), so that it is
+            # served now, with the borders it has
+            given_up = {g for g in self._given_up if g in self._announced}
+            missing: int | None = s
+            while missing is not None:
+                given_up.add(missing)
+                self._given_up = given_up
+                missing = self._missing_borders(t_ns)
             self.counters.inc("borders_wait_timeouts")
             self.get_logger().warning(
                 f"no borders for the image stamped {s * 1e-9:.3f} s after "
                 f"{waited:.2f} s: tick served with older borders", throttle_duration_sec=5.0)
-        imu, self._pending = self._pending, None
-        self._tick(imu)
+        self._pending_since_ns = None
+        self._wait_timer.cancel()
+        self._serve_pending()
 
     def _on_watchdog(self) -> None:
         now = self.get_clock().now().nanoseconds
