@@ -705,3 +705,19 @@ def test_colour_steps_keep_grey_pairs_whose_grey_step_flips_on_gravel():
     # next to the edge, where they flip too (sand, clear water, 320x240)
     cam = CameraModel.default(320, 240)
     assert _wrong_detections(_bench_frames((695,), cam), cam, {}) == 0
+
+
+def test_strip_polish_straightens_borders_that_leave_the_rim():
+    # close pipes on gravel (benchmark frames, 640x480, 1.1 and 2.4 m): a field joint and
+    # growth patches at one border, where the pipe's step fades, let the refined Hough line
+    # follow the border along part of its length and leave it by 5-9 px at one end (wrong
+    # detections); the strip projection along the whole border finds the straight border
+    frames = _bench_frames((1066, 1159), CAM)
+    assert all(res.truth.fully_in_view for res in frames)
+    found = _correct_detections(frames, {}, "new")
+    assert found == 2, found
+    assert _wrong_detections(frames, CAM, {"strip_polish": False}) == 2  # the test can fail
+    # the same at 320x240 (gravel, clear and moderate water, 1.8-3.6 m)
+    cam = CameraModel.default(320, 240)
+    _assert_no_wrong_but_without(_bench_frames((647, 664, 943), cam), cam,
+                                 {"strip_polish": False}, 3)

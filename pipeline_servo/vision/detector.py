@@ -61,7 +61,13 @@ keeps Canny + ``cv2.HoughLines`` at its heart and adds what makes it reliable:
    a pipe border and a grout line).
    If only one good border was found, a
    **partner search** repeats the Hough within ``max_pair_angle_deg`` of it with a lower vote
-   threshold (short or weak second border).
+   threshold (short or weak second border). The two borders of the pair chosen are then
+   **strip-polished** (``strip_polish``, :meth:`LineDetector._strip_polish`): each is
+   re-located on projections of a strip along it (as the projection search's refinement,
+   step 7) and measured again, and replaced when that measurement passes the per-line tests
+   with a larger support. A Hough line can be refined into a line that follows the border
+   along part of its length and leaves it a few degrees off elsewhere (a field joint or
+   growth where the pipe's step fades); the projection along the whole border finds it.
 7. **Decision**: the most likely pair whose ``confidence`` ≥ ``min_confidence``, else "no
    pipeline" (``status`` ``"no_pipe"`` or ``"single_border"``; it never invents a border).
    **Colour fallback** (``colour_fallback``, BGR input only): when the grey search finds no pair,
@@ -334,6 +340,17 @@ class DetectorParams:
         0.5, 0.05, 1.0, "one good border alone: Hough again within max_pair_angle_deg of it "
         "with this fraction of the vote threshold, to find the other border")
     min_confidence: float = _p(0.5, 0.0, 1.0, "below this: no pipeline")
+    strip_polish: bool = _p(
+        True, None, None, "the two borders of a full-search pair are re-located on strip "
+        "projections along them (rotated within ±strip_polish_angle_deg, shifted within "
+        "±strip_polish_shift_px) and measured again; a border is replaced when that "
+        "measurement passes the per-line tests with a larger support (a Hough line refined "
+        "into a line that leaves the border along part of its length)")
+    strip_polish_angle_deg: float = _p(
+        1.5, 0.25, 10.0, "see strip_polish: rotation range [deg] (steps of "
+        "proj_refine_angle_deg about the chord's midpoint)")
+    strip_polish_shift_px: float = _p(
+        4.0, 1.0, 40.0, "see strip_polish: shift range [px, scaled]")
     # -- projection search (fallback when the Canny/Hough searches find no pair)
     projection_search: bool = _p(
         True, None, None, "colour images: when the Canny/Hough searches (grey, then colour) "
@@ -1610,12 +1627,35 @@ class LineDetector:
             cands = self._dedupe(cands + self._measure_many(self._screen(extra)))
             best = self._best_pair(cands, None)
         if best is not None and best[2] >= p.min_confidence:
-            m1, m2, conf = best
-            return self._make_detection(m1, m2, conf, "detected", len(lines))
+            m1, m2 = self._strip_polish(best[0], best[1])
+            return self._make_detection(m1, m2, best[2], "detected", len(lines))
         good = [m for m in cands if m.ok]
         if good:
             return self._single(max(good, key=lambda m: m.support), len(lines))
         return Detection(None, 0.0, None, "no_pipe", n_candidates=len(lines))
+
+    def _strip_polish(self, m1: _Measured, m2: _Measured) -> tuple[_Measured, _Measured]:
+        """The borders of a full-search pair re-located on strip projections (``strip_polish``).
+
+        Each border is refined by :meth:`_strip_refine` (rotations within
+        ``±strip_polish_angle_deg``, shifts within ``±strip_polish_shift_px``, the step of its
+        sign), then measured again (:meth:`_measure_many`); it is replaced when that
+        measurement passes the per-line tests with a larger support. A Hough line refined into
+        a line that follows the border along part of its length and leaves it elsewhere
+        (interior detail, a field joint where the pipe's step vanishes) is tilted by a few
+        degrees; the strip projection along the whole border finds the straight line.
+        """
+        p = self.params
+        if not p.strip_polish:
+            return m1, m2
+        out = []
+        for m in (m1, m2):
+            lr = self._strip_refine(m.line, math.copysign(1.0, m.step),
+                                    p.strip_polish_shift_px * self._px_scale / 2.0,
+                                    angle_deg=p.strip_polish_angle_deg)
+            new = self._measure_many([lr]) if lr is not None else []
+            out.append(new[0] if new and new[0].ok and new[0].support > m.support else m)
+        return out[0], out[1]
 
     # ------------------------------------------------------------------ projection search
     def _radon(self) -> tuple[NDArray[np.float64], NDArray[np.float64], int, tuple[float, float]]:
@@ -1738,11 +1778,13 @@ class LineDetector:
             return self._make_detection(pair[0], pair[1], pair[2], "detected", len(chosen))
         return None
 
-    def _strip_refine(self, ln: Line, sign: float, level_scale: float) -> Line | None:
+    def _strip_refine(self, ln: Line, sign: float, level_scale: float,
+                      angle_deg: float | None = None) -> Line | None:
         """Refine a coarse border by projections of a strip along it (full resolution).
 
-        The line is rotated about its chord's midpoint by ``±proj_angle_step_deg`` in steps of
-        ``proj_refine_angle_deg`` and shifted by ``±2`` level px; for each rotation the strip
+        The line is rotated about its chord's midpoint by ``±proj_angle_step_deg`` (or
+        ``±angle_deg``) in steps of ``proj_refine_angle_deg`` and shifted by ``±2`` level px
+        (``±2 level_scale`` full-resolution px); for each rotation the strip
         is averaged along the line and the step filter (half-width ``proj_refine_step_px``)
         applied across it; the largest step of the expected sign ``sign`` (along the normal),
         refined by parabolas in offset and angle, gives the line. A blurred, noisy border
@@ -1759,7 +1801,8 @@ class LineDetector:
         R = math.ceil(2.0 * level_scale) + h
         offs = np.arange(-R, R + 1, dtype=float)
         t = np.arange(-half_len, half_len + 1e-9, max(1.0, 2.0 * self._px_scale))
-        n_d = max(1, round(p.proj_angle_step_deg / p.proj_refine_angle_deg))
+        span = p.proj_angle_step_deg if angle_deg is None else angle_deg
+        n_d = max(1, round(span / p.proj_refine_angle_deg))
         dd = np.radians(p.proj_refine_angle_deg) * np.arange(-n_d, n_d + 1)
         a0 = math.atan2(ln[1], ln[0])
         nrm = np.stack([np.cos(a0 + dd), np.sin(a0 + dd)], axis=1)  # (A, 2)
