@@ -1648,13 +1648,20 @@ class LineDetector:
         p = self.params
         if not p.strip_polish:
             return m1, m2
-        out = []
-        for m in (m1, m2):
-            lr = self._strip_refine(m.line, math.copysign(1.0, m.step),
-                                    p.strip_polish_shift_px * self._px_scale / 2.0,
-                                    angle_deg=p.strip_polish_angle_deg)
-            new = self._measure_many([lr]) if lr is not None else []
-            out.append(new[0] if new and new[0].ok and new[0].support > m.support else m)
+        refined = [self._strip_refine(m.line, math.copysign(1.0, m.step),
+                                      p.strip_polish_shift_px * self._px_scale / 2.0,
+                                      angle_deg=p.strip_polish_angle_deg)
+                   for m in (m1, m2)]
+        lines = [lr for lr in refined if lr is not None]
+        m = self._measure_batch(lines, p.n_stations, p.refine_search_px, 3,
+                                (-2.0, -1.0, 0.0, 1.0, 2.0), far_step=True) if lines else None
+        if m is None or len(m["support"]) != len(lines) or np.any(m["n_inliers"] < 3):
+            return m1, m2
+        new = iter(self._measured_from(m))
+        out = [(next(new) if lr is not None else old) for old, lr in zip((m1, m2), refined,
+                                                                          strict=True)]
+        out = [n if n.ok and n.support > o.support else o
+               for o, n in zip((m1, m2), out, strict=True)]
         return out[0], out[1]
 
     # ------------------------------------------------------------------ projection search
