@@ -721,3 +721,20 @@ def test_strip_polish_straightens_borders_that_leave_the_rim():
     cam = CameraModel.default(320, 240)
     _assert_no_wrong_but_without(_bench_frames((647, 664, 943), cam), cam,
                                  {"strip_polish": False}, 3)
+
+
+def test_projection_borders_keep_the_strip_line_when_it_is_better_supported():
+    # far pipes on gravel in moderately turbid water (benchmark frames, 640x480, 3.3 and
+    # 3.9 m): the refit of a strip-refined border on 12 long-averaged profiles drifts by 2-4
+    # px (the edge points of a faint border scatter) and fails the support or confidence
+    # tests; the strip line itself passes them with a larger support
+    frames = _bench_frames((1223, 1311), CAM)
+    assert all(res.truth.fully_in_view for res in frames)
+    found = {name: _correct_detections(frames, kw, name)
+             for name, kw in (("new", {}), ("old", {"proj_keep_strip_line": False}))}
+    assert found["new"] == 2 and found["old"] == 0, found  # the test can fail
+    # a projection pair too narrow for the band tests (two lines 11-15 px apart inside a pipe
+    # that is partly in view, gravel, 640x480) is not accepted: it passed them untested
+    frames = _bench_frames((269,), CAM)
+    assert frames[0].truth.in_view and not frames[0].truth.fully_in_view
+    assert _wrong_detections(frames, CAM, {}) == 0

@@ -90,9 +90,11 @@ keeps Canny + ``cv2.HoughLines`` at its heart and adds what makes it reliable:
    inside as strong as the weaker border (:meth:`LineDetector._projection_pairs`).
    The ``proj_max_candidates`` best are refined border by border on strip projections at
    full resolution (fine angle and offset, :meth:`LineDetector._strip_refine`), measured
-   with ``proj_stations`` long-averaged profiles and the per-line tests, and paired with
-   every pair test of step 6 and of the colour channel (the interior test with
-   ``proj_interior_ratio``), the band-profile tests whatever the confidence.
+   with ``proj_stations`` long-averaged profiles and the per-line tests (refitted, and with
+   ``proj_keep_strip_line`` also on the strip line itself, the better supported passing
+   measurement taken), and paired with every pair test of step 6 and of the colour channel
+   (the interior test with ``proj_interior_ratio``), the band-profile tests whatever the
+   confidence (a pair too narrow for them, ``≤ 4 band_step_px``, is rejected).
 8. **Tracking** (``tracking``): the borders are predicted with constant velocity; the predicted
    borders are first re-measured directly (``track_direct``, search ``±track_search_px``, no
    Canny/Hough); when that fails, Canny + Hough run in a band of ``±track_roi_px`` around each
@@ -410,6 +412,12 @@ class DetectorParams:
     proj_inlier_tol_px: float = _p(
         2.0, 0.1, 10.0, "inlier_tol_px of that measurement [px, scaled; not below "
         "inlier_tol_px] (the edge points of a soft border scatter more)")
+    proj_keep_strip_line: bool = _p(
+        True, None, None, "a projection border is also measured on the strip-refined line "
+        "itself (no refit), and that measurement is taken when it passes the per-line tests "
+        "with a larger support (the refit on proj_stations profiles of a faint border drifts "
+        "by 2-4 px; benchmark at 640×480, seed 1: 2 more correct far pipes, offset p95 0.78 → "
+        "0.69 px, no more wrong)")
     # -- tracking
     tracking: bool = _p(True, None, None, "search around the previous borders first")
     track_roi_px: float = _p(24.0, 2.0, 200.0, "half-width of the band around a predicted border")
@@ -918,7 +926,7 @@ class LineDetector:
         self, lines: list[Line] | NDArray[np.float64], n_st: int, half: float, n_iter: int,
         along: tuple[float, ...], far_step: bool = False, smooth: int = 0,
         min_gradient: float | None = None, inlier_tol: float | None = None,
-        fine: bool = False,
+        fine: bool = False, refit: bool = True,
     ) -> dict[str, NDArray[np.float64]] | None:
         """Refine many lines at once on the full-resolution grey image (vectorised).
 
@@ -994,7 +1002,7 @@ class LineDetector:
         c_t = max(3.0 * tol, q)
         r = e_off
         nrm, c = L[:, :2], L[:, 2]
-        for _ in range(max(1, n_iter)):
+        for _ in range(max(1, n_iter) if refit else 0):
             u = np.clip(r / c_t, -1.0, 1.0)
             w = np.where(valid & (np.abs(r) < c_t), (1.0 - u * u) ** 2, 0.0)
             nrm, c = self._tls_batch(pts, w, L)
@@ -1540,6 +1548,8 @@ class LineDetector:
                                          or p.band_max_overshoot_confident < 10.0)
             if gated or acquire:
                 sal, over, rough, t_in, t_out, outer = self._band_tests(m1, m2)
+                if projected and math.isinf(sal):
+                    continue  # too narrow for the band tests a projection pair must pass
                 if gated and (sal < p.band_min_salience or over > p.band_max_overshoot
                               or rough > p.band_max_roughness
                               or outer < p.band_min_outer_salience):
@@ -1857,14 +1867,18 @@ class LineDetector:
         along = tuple(np.linspace(-half, half, max(3, int(half) + 1)))
         sc = self._px_scale
         smooth = max(1, round(p.proj_smooth_px * sc)) if p.proj_smooth_px else 0
-        m = self._measure_batch([ln], p.proj_stations, p.proj_measure_search_px * sc, 3,
-                                along, far_step=True, smooth=smooth,
-                                min_gradient=p.proj_edge_min_gradient,
-                                inlier_tol=max(p.proj_inlier_tol_px * sc, p.inlier_tol_px))
-        if m is None:
-            return None
-        out = self._measured_from(m)
-        return out[0] if out else None
+        kw: dict[str, Any] = dict(far_step=True, smooth=smooth,
+                                  min_gradient=p.proj_edge_min_gradient,
+                                  inlier_tol=max(p.proj_inlier_tol_px * sc, p.inlier_tol_px))
+        best: _Measured | None = None
+        for refit in (True, False) if p.proj_keep_strip_line else (True,):
+            m = self._measure_batch([ln], p.proj_stations, p.proj_measure_search_px * sc, 3,
+                                    along, refit=refit, **kw)
+            out = self._measured_from(m) if m is not None else []
+            if out and (best is None or (out[0].ok and (not best.ok
+                                                        or out[0].support > best.support))):
+                best = out[0]
+        return best
 
     def _track_direct(self, refs: NDArray[np.float64], tr: _Track) -> Detection | None:
         """Re-measure the two predicted borders directly (search ``±track_search_px``)."""
