@@ -54,6 +54,7 @@ simulator:
 line_detector:
   ros__parameters:
     sensor_qos: reliable
+    command_durability: transient_local   # lockstep: a first message lost to a late DDS match would change the run
 outer_loop:
   ros__parameters:
     controller: proposed
@@ -82,6 +83,7 @@ outer_loop:
     rb_pipe_radius: 0.1
     frame_id: base_link
     sensor_qos: reliable
+    command_durability: transient_local   # lockstep: a first message lost to a late DDS match would change the run
 inner_loop:
   ros__parameters:
     trigger: imu   # tick on the IMU grid with the previous tick's references (one 20 ms period old): the loops side by side, as on a vehicle
@@ -111,3 +113,4 @@ inner_loop:
     max_dt_s: 0.1
     frame_id: base_link
     sensor_qos: reliable
+    command_durability: transient_local   # lockstep: a first message lost to a late DDS match would change the run

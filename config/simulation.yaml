@@ -11,6 +11,7 @@ line_detector:
     publish_debug_image: false    # /pipeline/debug_image, borders in red
     R_body_from_optical: [0.0, -1.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0]  # optical -> B, row-major
     sensor_qos: best_effort       # image and camera_info: best_effort | reliable
+    command_durability: volatile  # borders, references, wrench: volatile | transient_local (late subscriptions get the last 10)
 outer_loop:
   ros__parameters:
     controller: proposed          # proposed | rives_borrelly
@@ -40,6 +41,7 @@ outer_loop:
     rb_pipe_radius: 0.1           # [m], depth of the desired pose
     frame_id: base_link
     sensor_qos: best_effort       # /imu/data, /camera/camera_info: best_effort | reliable
+    command_durability: volatile  # borders, references, wrench: volatile | transient_local (late subscriptions get the last 10)
 inner_loop:
   ros__parameters:
     K_V: [330.8, 922.1, 960.0]    # Eq. (24)
@@ -70,6 +72,7 @@ inner_loop:
     max_dt_s: 0.1                 # largest integrator step [s]
     frame_id: base_link
     sensor_qos: best_effort       # /imu/data, /dvl/twist: best_effort | reliable
+    command_durability: volatile  # borders, references, wrench: volatile | transient_local (late subscriptions get the last 10)
 simulator:
   ros__parameters:
     r_C: [0.0, 0.0, 0.0]          # [m], camera offset in B (as the controllers')

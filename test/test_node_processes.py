@@ -277,3 +277,46 @@ def test_teardown_guard_exits_when_the_teardown_hangs(hang):
         assert "after the teardown" not in p.stdout
     else:
         assert p.returncode == 5 and "after the teardown" in p.stdout and p.stderr == ""
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+@pytest.mark.parametrize("spin", ["pump", "executor"])
+def test_a_signal_leaves_the_context_to_the_main_thread(sig, spin):
+    """SIGINT/SIGTERM (``common.STOP_SIGNALS``): the main thread leaves its loop and closes its
+    outputs while the context is still valid, and shuts it down itself. rclpy's own handler
+    shut the context down from another thread while the main thread could be inside a wait,
+    a take or a publish on it (the SIGSEGV seen now and then in ``sim_loop.sh`` runs); with it,
+    ``close_outputs`` here sees the context already shut down."""
+    code = (
+        "import sys\n"
+        "from rclpy.node import Node\n"
+        "from pipeline_servo.nodes import common\n"
+        "class Probe(Node):\n"
+        "    def __init__(self):\n"
+        "        super().__init__('signal_probe')\n"
+        "        self.create_timer(0.05, self.tick)\n"
+        "        self.ticks = 0\n"
+        "    def tick(self):\n"
+        "        self.ticks += 1\n"
+        "        if self.ticks == 1:\n"
+        "            print('spinning', flush=True)\n"
+        "    def close_outputs(self):\n"
+        "        print(f'context ok at close: {self.context.ok()}', flush=True)\n"
+        "sys.exit(common.run_node(Probe, ['signal_probe']))\n"
+    )
+    env = _env()
+    env["PIPELINE_SERVO_SPIN"] = spin
+    p = subprocess.Popen([sys.executable, "-c", code], cwd=ROOT, env=env,
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        assert p.stdout.readline().strip() == "spinning"
+        time.sleep(0.2)  # inside the loop's wait
+        p.send_signal(sig)
+        out, err = p.communicate(timeout=10.0)
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.communicate()
+    assert p.returncode == 0, err
+    assert "context ok at close: True" in out, out + err
+    assert f"signal_probe: {OUTPUTS_CLOSED}" in err and "Traceback" not in err, err

@@ -606,6 +606,83 @@ def test_outer_loop_runtime_gain_change_is_used(ctx):
 
 
 
+# ------------------------------------------------------------------ command durability
+_COMMAND_TOPICS = {  # node factory → (published, subscribed) command topics
+    "outer_loop": (("/servo/velocity_ref", "/servo/accel_ref"), ("/pipeline/borders",)),
+    "inner_loop": (("/control/wrench",), ("/servo/velocity_ref", "/servo/accel_ref")),
+    "line_detector": (("/pipeline/borders",), ()),
+}
+
+
+def _command_node(ctx, name: str, **overrides):
+    if name == "outer_loop":
+        return _outer(ctx, **overrides)
+    if name == "inner_loop":
+        return _inner(ctx, **overrides)
+    from pipeline_servo.nodes.line_detector import LineDetectorNode
+
+    return LineDetectorNode(context=ctx, parameter_overrides=[
+        Parameter(k, value=v) for k, v in overrides.items()])
+
+
+@pytest.mark.parametrize("durability", ["volatile", "transient_local"])
+@pytest.mark.parametrize("name", sorted(_COMMAND_TOPICS))
+def test_command_endpoints_follow_command_durability(ctx, name, durability):
+    from rclpy.qos import DurabilityPolicy
+
+    want = {"volatile": DurabilityPolicy.VOLATILE,
+            "transient_local": DurabilityPolicy.TRANSIENT_LOCAL}[durability]
+    node = _command_node(ctx, name, command_durability=durability)
+    try:
+        pubs, subs = _COMMAND_TOPICS[name]
+        me = node.get_name()
+        for topic in pubs:
+            infos = [i for i in node.get_publishers_info_by_topic(topic) if i.node_name == me]
+            assert len(infos) == 1 and infos[0].qos_profile.durability == want, topic
+        for topic in subs:
+            infos = [i for i in node.get_subscriptions_info_by_topic(topic)
+                     if i.node_name == me]
+            assert len(infos) == 1 and infos[0].qos_profile.durability == want, topic
+    finally:
+        node.destroy_node()
+
+
+def test_command_durability_is_validated(ctx):
+    with pytest.raises(Exception, match="command_durability"):
+        _outer(ctx, command_durability="durable")
+
+
+@pytest.mark.parametrize("durability", ["volatile", "transient_local"])
+def test_late_outer_loop_gets_earlier_borders_only_when_transient_local(ctx, durability):
+    """``command_durability: transient_local`` (the lockstep scenarios): an outer loop whose
+    borders subscription matches the detector's publisher after borders were published still
+    gets them; volatile (the default) does not, which is what made a lockstep run differ
+    when the first borders were lost to a late DDS match."""
+    probe = Node("late_probe", context=ctx)
+    ex = SingleThreadedExecutor(context=ctx)
+    ex.add_node(probe)
+    pub = probe.create_publisher(PolygonStamped, "/pipeline/borders",
+                                 common.command_qos(durability))
+    p_C, eul = POSE
+    t0 = 3 * SEC
+    pub.publish(common.polygon_from_borders(common.make_header(t0, "camera"),
+                                            border_points(Pipeline(), p_C, euler_to_R(*eul))))
+    node = _outer(ctx, command_durability=durability, sync_with_camera=False,
+                  imu_timeout_s=60.0)
+    ex.add_node(node)
+    try:
+        end = time.monotonic() + 1.0
+        while time.monotonic() < end and not node._borders:
+            ex.spin_once(timeout_sec=0.01)
+        assert pub.get_subscription_count() == 1  # matched either way
+        stamps = [s for s, _ in node._borders]
+        assert stamps == ([t0] if durability == "transient_local" else [])
+    finally:
+        ex.shutdown()
+        node.destroy_node()
+        probe.destroy_node()
+
+
 # ------------------------------------------------------------------ inner loop
 def _inner(ctx, **overrides):
     from pipeline_servo.nodes.inner_loop import InnerLoopNode

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import math
 import os
+import signal
 import sys
 import threading
 import time
@@ -60,7 +61,7 @@ from rclpy.qos import (
     qos_profile_sensor_data,
 )
 from rclpy.serialization import deserialize_message
-from rclpy.signals import SignalHandlerGuardCondition
+from rclpy.signals import SignalHandlerGuardCondition, SignalHandlerOptions
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image, Imu
 from std_msgs.msg import Header
 
@@ -102,6 +103,31 @@ COMMAND_QOS = QoSProfile(
     durability=DurabilityPolicy.VOLATILE,
 )
 """References, wrench and borders: reliable, keep last 10, volatile."""
+
+LATCHED_COMMAND_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=10,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.TRANSIENT_LOCAL,
+)
+""":data:`COMMAND_QOS` with transient-local durability: a reader that matches a writer late
+still gets the writer's last 10 messages (both ends must be transient-local)."""
+
+COMMAND_DURABILITY_DOC = (
+    "durability of borders, references and wrench: volatile (matches every publisher and "
+    "subscriber) or transient_local (a subscription that matches late still gets the last 10 "
+    "messages; it then needs transient_local publishers: the lockstep scenarios, where a first "
+    "message lost to a late DDS match would change the run)")
+
+
+def command_qos(durability: str) -> QoSProfile:
+    """QoS of borders, references and wrench for the parameter ``command_durability``."""
+    if durability == "volatile":
+        return COMMAND_QOS
+    if durability == "transient_local":
+        return LATCHED_COMMAND_QOS
+    raise ParameterSpecError(
+        f"command_durability must be 'volatile' or 'transient_local', got {durability!r}")
 
 
 def sensor_qos(mode: str) -> QoSProfile:
@@ -797,6 +823,91 @@ class TickGrid:
         return True
 
 
+# ======================================================================== stop signals
+class _StopSignals:
+    """SIGINT and SIGTERM handled by this process instead of rclpy's signal handler.
+
+    rclpy's handler shuts every context down from its own thread, while the main thread may be
+    inside a wait, a take or a publish on that context: a race that ends in a SIGSEGV now and
+    then (seen in ``sim_loop.sh`` runs, before the node had closed its outputs). Here a signal
+    only records its number (Python-level handlers) and, through the interpreter's wake-up file
+    descriptor, makes a daemon thread trigger the guard conditions of the
+    pumps (:class:`MessagePump`), so that a wait returns; the main thread raises
+    ``KeyboardInterrupt`` at that point (:meth:`MessagePump.pump`) and then closes its outputs
+    and shuts the middleware down itself, in order.
+    """
+
+    def __init__(self) -> None:
+        self.signum: int | None = None
+        self.installed = False
+        self._lock = threading.Lock()
+        self._guards: list[Any] = []
+
+    def install(self) -> None:
+        """Handle SIGINT/SIGTERM as described above; from the main thread, before ``rclpy.init``."""
+        if self.installed:
+            return
+        import socket
+
+        r, w = socket.socketpair()
+        w.setblocking(False)
+        self._sockets = (r, w)  # kept open for the life of the process
+        signal.set_wakeup_fd(w.fileno(), warn_on_full_buffer=False)
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, self._handler)
+        threading.Thread(target=self._wake, args=(r,), name="stop-signals", daemon=True).start()
+        self.installed = True
+
+    def _handler(self, signum: int, frame: object) -> None:
+        self._record(signum)
+
+    def _record(self, signum: int) -> None:
+        with self._lock:
+            if self.signum is None:
+                self.signum = signum
+            for gc in self._guards:
+                gc.trigger()
+
+    def _wake(self, r: Any) -> None:
+        while True:
+            data = r.recv(64)
+            if not data:
+                return
+            for signum in data:
+                if signum in (signal.SIGINT, signal.SIGTERM):
+                    self._record(signum)
+
+    def register(self, gc: Any) -> None:
+        with self._lock:
+            self._guards.append(gc)
+            if self.signum is not None:
+                gc.trigger()
+
+    def unregister(self, gc: Any) -> None:
+        with self._lock:
+            if gc in self._guards:
+                self._guards.remove(gc)
+
+
+STOP_SIGNALS = _StopSignals()
+"""The process's SIGINT/SIGTERM state (:func:`init_without_signal_handlers` installs it)."""
+
+
+def init_without_signal_handlers(args: list[str]) -> None:
+    """``rclpy.init`` with SIGINT/SIGTERM taken by :data:`STOP_SIGNALS`, not by rclpy's handler.
+
+    ``KeyboardInterrupt`` then comes from :meth:`MessagePump.pump` (see :class:`_StopSignals`).
+    """
+    STOP_SIGNALS.install()
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+
+
+def raise_if_stop_requested() -> None:
+    """``KeyboardInterrupt`` once SIGINT or SIGTERM has come (:data:`STOP_SIGNALS`)."""
+    if STOP_SIGNALS.signum is not None:
+        raise KeyboardInterrupt
+
+
 # ======================================================================== event loop
 def take_waiting(sub: Any) -> int:
     """Run ``sub``'s callback on every message it has received but not taken yet; how many.
@@ -854,7 +965,9 @@ class MessagePump:
         self._node = node
         self._use_timers = timers
         self._use_services = services
+        # woken by rclpy's signal handler when it is installed, else by STOP_SIGNALS
         self._sigint = SignalHandlerGuardCondition(context=node.context)
+        STOP_SIGNALS.register(self._sigint)
         self._ws: Any = None
         self._subset_ws: dict[tuple[int, ...], Any] = {}
         self._sizes: tuple[int, int, int] | None = None
@@ -940,8 +1053,10 @@ class MessagePump:
         ``timeout_s`` is wall time [s]; ``None`` waits until something happens. ``wake_on``
         (subscriptions of the node) restricts what ends the wait: messages on the other
         subscriptions stay queued (no wake-up, no context switch) and are taken with the rest
-        after the wait. Returns the number of callbacks run.
+        after the wait. Returns the number of callbacks run. Raises ``KeyboardInterrupt`` once
+        SIGINT or SIGTERM has come (:data:`STOP_SIGNALS`), before and after the wait.
         """
+        raise_if_stop_requested()
         if not self._node.context.ok():
             return 0
         timeout_ns = -1 if timeout_s is None else max(0, int(timeout_s * 1e9))
@@ -960,6 +1075,7 @@ class MessagePump:
             ws.add_guard_condition(self._sigint.handle)
             ws.wait(timeout_ns)
             self.wakeups += 1
+            raise_if_stop_requested()
             return self.take_all()
         # the whole node: one wait (it returns at once when something is ready already), then
         # the callbacks of what it reported ready
@@ -976,6 +1092,7 @@ class MessagePump:
         ws.add_guard_condition(self._sigint.handle)
         ws.wait(timeout_ns)
         self.wakeups += 1
+        raise_if_stop_requested()
         return self._take_ready(ws)
 
     def spin(self) -> None:
@@ -996,6 +1113,7 @@ class MessagePump:
                 ws.destroy_when_not_in_use()
         self._ws = None
         self._subset_ws = {}
+        STOP_SIGNALS.unregister(self._sigint)
         self._sigint.destroy()
 
 
@@ -1049,7 +1167,7 @@ def run_node(factory: Callable[..., Node], argv: list[str] | None = None) -> int
     args = list(sys.argv if argv is None else argv)
     if not args or args[0].startswith("-"):
         args = ["pipeline_servo", *args]
-    rclpy.init(args=args)
+    init_without_signal_handlers(args)
     node: Node | None = None
     rc = 0
     try:
@@ -1062,7 +1180,9 @@ def run_node(factory: Callable[..., Node], argv: list[str] | None = None) -> int
             executor = SingleThreadedExecutor(context=node.context)
             executor.add_node(node)
             try:
-                executor.spin()
+                while node.context.ok():  # SIGINT/SIGTERM: STOP_SIGNALS, seen within 0.1 s
+                    raise_if_stop_requested()
+                    executor.spin_once(timeout_sec=0.1)
             finally:
                 executor.shutdown()
         else:

@@ -68,7 +68,7 @@ from pipeline_servo.control.outer_loop import Reference
 from pipeline_servo.model import ModelError, VehicleModel
 from pipeline_servo.nodes.cdr import vectors_cdr
 from pipeline_servo.nodes.common import (
-    COMMAND_QOS,
+    COMMAND_DURABILITY_DOC,
     Counters,
     Diagnostics,
     ImuSample,
@@ -77,6 +77,7 @@ from pipeline_servo.nodes.common import (
     ParamSpec,
     TickGrid,
     accel_from_msg,
+    command_qos,
     declare_parameters,
     dvl_from_msg,
     header_stamp_ns,
@@ -165,6 +166,8 @@ PARAMS: tuple[ParamSpec, ...] = (
               read_only=True),
     ParamSpec("sensor_qos", "best_effort", "QoS of /imu/data and /dvl/twist", read_only=True,
               choices=("best_effort", "reliable")),
+    ParamSpec("command_durability", "volatile", COMMAND_DURABILITY_DOC, read_only=True,
+              choices=("volatile", "transient_local")),
 )
 
 
@@ -241,15 +244,16 @@ class InnerLoopNode(Node):
         self._arrival_ns: int | None = None
 
         qos = sensor_qos(v["sensor_qos"])
-        self._pub = self.create_publisher(WrenchStamped, "/control/wrench", COMMAND_QOS)
+        cmd_qos = command_qos(v["command_durability"])
+        self._pub = self.create_publisher(WrenchStamped, "/control/wrench", cmd_qos)
         # the high-rate inputs as serialized bytes (nodes.cdr: no message object per sample)
         self.create_subscription(Imu, "/imu/data", self._on_imu, qos, raw=True)
         self._dvl_sub = self.create_subscription(TwistWithCovarianceStamped, "/dvl/twist",
                                                  self._on_dvl, qos)
         self._vel_sub = self.create_subscription(TwistStamped, "/servo/velocity_ref",
-                                                 self._on_vel, COMMAND_QOS, raw=True)
+                                                 self._on_vel, cmd_qos, raw=True)
         self._acc_sub = self.create_subscription(AccelStamped, "/servo/accel_ref", self._on_acc,
-                                                 COMMAND_QOS, raw=True)
+                                                 cmd_qos, raw=True)
         # trigger imu: the references are needed only at the next IMU tick, which takes them
         # (take_waiting): they do not wake the event loop (MessagePump's quiet subscriptions),
         # except while a tick waits for them; the watchdog drains them at rate_hz otherwise

@@ -37,13 +37,14 @@ from rclpy.node import Node
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image
 
 from pipeline_servo.nodes.common import (
-    COMMAND_QOS,
+    COMMAND_DURABILITY_DOC,
     CameraInfoFields,
     Counters,
     Diagnostics,
     MessageError,
     ParamSpec,
     camera_info_fields,
+    command_qos,
     declare_parameters,
     image_from_compressed_msg,
     image_from_msg,
@@ -110,6 +111,8 @@ NODE_SPECS: tuple[ParamSpec, ...] = (
               (-1.0, 1.0), read_only=True, length=9),
     ParamSpec("sensor_qos", "best_effort", "QoS of the image and camera_info topics",
               read_only=True, choices=("best_effort", "reliable")),
+    ParamSpec("command_durability", "volatile", COMMAND_DURABILITY_DOC, read_only=True,
+              choices=("volatile", "transient_local")),
 )
 
 
@@ -142,7 +145,8 @@ class LineDetectorNode(Node):
         self.last_detection: Any = None
 
         qos = sensor_qos(self._values["sensor_qos"])
-        self._pub = self.create_publisher(PolygonStamped, "/pipeline/borders", COMMAND_QOS)
+        self._pub = self.create_publisher(PolygonStamped, "/pipeline/borders",
+                                          command_qos(self._values["command_durability"]))
         self._pub_debug = self.create_publisher(Image, "/pipeline/debug_image", 2)
         self.create_subscription(CameraInfo, "/camera/camera_info", self._on_info, qos)
         if self._values["use_compressed"]:

@@ -91,7 +91,7 @@ from pipeline_servo.control.outer_loop import (
 from pipeline_servo.geometry import E1, E2, R_BODY_FROM_OPTICAL_DOWN, Vec3, so3_exp
 from pipeline_servo.nodes.cdr import vectors_cdr
 from pipeline_servo.nodes.common import (
-    COMMAND_QOS,
+    COMMAND_DURABILITY_DOC,
     BorderArray,
     Counters,
     Diagnostics,
@@ -101,6 +101,7 @@ from pipeline_servo.nodes.common import (
     ParamSpec,
     TickGrid,
     borders_from_polygon,
+    command_qos,
     declare_parameters,
     imu_from_msg,
     run_node,
@@ -175,6 +176,8 @@ PARAMS: tuple[ParamSpec, ...] = (
               read_only=True),
     ParamSpec("sensor_qos", "best_effort", "QoS of /imu/data and /camera/camera_info",
               read_only=True, choices=("best_effort", "reliable")),
+    ParamSpec("command_durability", "volatile", COMMAND_DURABILITY_DOC, read_only=True,
+              choices=("volatile", "transient_local")),
     ParamSpec("record_csv", "", "write every published tick (stamp, U, q, δ1, V_r, Ω_r) to "
               "this CSV file, one flushed line per tick ('' = no record; "
               "tools.run_summary.SERVO_COLUMNS)", read_only=True),
@@ -272,14 +275,15 @@ class OuterLoopNode(Node):
         self._delta1_text = Lazy(lambda: f"{float(np.linalg.norm(self._delta1_prev)):.4f}")
 
         qos = sensor_qos(v["sensor_qos"])
-        self._pub_vel = self.create_publisher(TwistStamped, "/servo/velocity_ref", COMMAND_QOS)
-        self._pub_acc = self.create_publisher(AccelStamped, "/servo/accel_ref", COMMAND_QOS)
-        self._pub_U = self.create_publisher(Vector3Stamped, "/servo/U", COMMAND_QOS)
-        self._pub_q = self.create_publisher(Vector3Stamped, "/servo/q", COMMAND_QOS)
-        self._pub_d1 = self.create_publisher(Vector3Stamped, "/servo/delta1", COMMAND_QOS)
+        cmd_qos = command_qos(v["command_durability"])
+        self._pub_vel = self.create_publisher(TwistStamped, "/servo/velocity_ref", cmd_qos)
+        self._pub_acc = self.create_publisher(AccelStamped, "/servo/accel_ref", cmd_qos)
+        self._pub_U = self.create_publisher(Vector3Stamped, "/servo/U", cmd_qos)
+        self._pub_q = self.create_publisher(Vector3Stamped, "/servo/q", cmd_qos)
+        self._pub_d1 = self.create_publisher(Vector3Stamped, "/servo/delta1", cmd_qos)
         # borders first: when both are ready in one executor pass, borders are handled first
         self._sub_borders = self.create_subscription(PolygonStamped, "/pipeline/borders",
-                                                     self._on_borders, COMMAND_QOS)
+                                                     self._on_borders, cmd_qos)
         self._sub_info = self.create_subscription(CameraInfo, "/camera/camera_info",
                                                   self._on_camera_info, qos)
         # IMU samples as serialized bytes (nodes.cdr: no message object per sample)

@@ -10,10 +10,11 @@ saturation is counted and reported.
 Published (``CONTRACT.md``): ``/camera/image_raw`` (bgr8, or ``/camera/image_raw/compressed``
 with ``image_transport: compressed``) and ``/camera/camera_info`` (K, D plumb_bob) at
 ``camera_rate_hz``, rendered by ``vision.render.Renderer`` (in this process: with a camera
-latency the frame of a step is drawn after the step's sensors are out, while the controllers
-compute; or, ``render_process: true``, in a child process, ``sim.render_process``, the same
-images, each published once it is back and at the latest before the lockstep waits for its
-borders); ``/imu/data`` at ``imu_rate_hz``
+latency the frame of a step is drawn from that step's plant state after the sensors of the step's
+control tick, or of the next one, are out, while the inner loop computes the wrench; or,
+``render_process: true``, in a child process, ``sim.render_process``, the same images, each
+published once it is back and at the latest before the lockstep waits for its borders);
+``/imu/data`` at ``imu_rate_hz``
 (orientation of B w.r.t. NED, Ω in B; ``sim.sensors.Imu``); ``/dvl/twist`` at ``dvl_rate_hz``
 (V over ground in B, noise, bias, latency, dropouts; ``sim.sensors.Dvl``); ``/sim/ground_truth``
 (nav_msgs/Odometry: pose of B in NED, twist in B) at ``ground_truth_rate_hz``, ``/clock`` at
@@ -61,7 +62,6 @@ from __future__ import annotations
 
 import json
 import math
-import signal
 import sys
 import time
 from collections import deque
@@ -108,6 +108,7 @@ from pipeline_servo.nodes.common import (
     compressed_image_msg,
     declare_parameters,
     dvl_msg,
+    init_without_signal_handlers,
     make_header,
     sensor_qos,
     stamp_to_ns,
@@ -385,6 +386,9 @@ class SimulatorNode(Node):
 
             self.renderer = Renderer(self.camera, scene, self.pipe)
         self._frames_out: deque[int] = deque()  # stamps of frames in the render process [ns]
+        # in-process renderer with a camera latency: the frame (stamp [ns], plant state of its
+        # step) drawn after the sensors of the next control tick are out
+        self._frame_later: tuple[int, dynamics.PlantState] | None = None
         self.dt_ns = round(NS_PER_S / float(v["physics_rate_hz"]))
         self.lockstep = v["mode"] == "lockstep"
         self.dvl_lead_s = float(v["dvl_lead_s"])
@@ -615,9 +619,13 @@ class SimulatorNode(Node):
             pump.pump(remaining)
 
     # ------------------------------------------------------------------ publishing
-    def _camera_frame(self, t_ns: int) -> None:
-        """The frame of step ``t_ns``: rendered and published now, or sent to the render process."""
-        st = self.state
+    def _camera_frame(self, t_ns: int, st: dynamics.PlantState | None = None) -> None:
+        """The frame of step ``t_ns``: rendered and published now, or sent to the render process.
+
+        ``st`` is the plant state of that step (the current one when ``None``).
+        """
+        if st is None:
+            st = self.state
         if self.render_proc is not None:
             try:
                 self.render_proc.submit(st.p, st.R, t_ns * 1e-9)
@@ -795,10 +803,10 @@ class SimulatorNode(Node):
             # in-process renderer with a camera latency: the frame of this step is rendered
             # after the step's sensors are out, while the controllers compute (same state, same
             # frame: the physics has not run yet)
-            render_later = False
             if cam.due(t_ns):
-                render_later = self.render_proc is None and self.camera_latency_ns > 0
-                if not render_later:
+                if self.render_proc is None and self.camera_latency_ns > 0:
+                    self._frame_later = (t_ns, self.state)
+                else:
                     self._camera_frame(t_ns)
                 if self.lockstep:
                     self._borders_due.append((t_ns + self.camera_latency_ns, t_ns))
@@ -810,6 +818,9 @@ class SimulatorNode(Node):
                 image_ns = self._borders_due.popleft()[1]
                 if self._frames_out:
                     self._frames_back(through_ns=image_ns)
+                if self._frame_later is not None and self._frame_later[0] <= image_ns:
+                    self._camera_frame(*self._frame_later)
+                    self._frame_later = None
                 self._wait(pump, "borders", image_ns)
             t0, c0 = time.monotonic(), time.thread_time()
             tick = ctrl.due(t_ns)
@@ -817,8 +828,12 @@ class SimulatorNode(Node):
                                   hold_imu=self.lockstep and not tick)
             self.timing["publish_s"] += time.monotonic() - t0
             self.timing["publish_cpu_s"] += time.thread_time() - c0
-            if render_later:
-                self._camera_frame(t_ns)
+            if self._frame_later is not None and (tick or not self.lockstep):
+                # a frame drawn while the inner loop computes this tick's wrench: in lockstep
+                # that of this step or of the step before (no controller computes on a step
+                # without a control tick)
+                self._camera_frame(*self._frame_later)
+                self._frame_later = None
             if tick:
                 if self.lockstep:
                     self._wait(pump, "wrench", t_ns)
@@ -862,6 +877,9 @@ class SimulatorNode(Node):
             # frames still in the render process (the last ones of the run): out as well, as
             # the in-process renderer would have published them
             self._frames_back(through_ns=self._frames_out[-1])
+        if self._frame_later is not None and self.error is None and self.context.ok():
+            self._camera_frame(*self._frame_later)  # the run ended on the step of a frame
+            self._frame_later = None
         self.k = k
         self.wall_end = time.monotonic()
         self.cpu_end = time.process_time()
@@ -960,11 +978,6 @@ class SimulatorNode(Node):
               f"{s['detection_rate']}", file=sys.stderr)
 
 
-def _interrupt(signum: int, frame: object) -> None:
-    """SIGTERM handler: end the run like SIGINT does (``KeyboardInterrupt``)."""
-    raise KeyboardInterrupt
-
-
 def main(argv: list[str] | None = None) -> int:
     """Entry point of ``ros2 run pipeline_servo simulator``.
 
@@ -972,10 +985,10 @@ def main(argv: list[str] | None = None) -> int:
     (invalid parameters, plant divergence, renderer failure, controllers not answering).
     """
     args = list(sys.argv if argv is None else argv)
-    rclpy.init(args=args)
+    # SIGINT and SIGTERM end the loop at its next wait (KeyboardInterrupt from the pump); the
+    # outputs are written, then the middleware is shut down: exit 0
+    init_without_signal_handlers(args)
     node: SimulatorNode | None = None
-    # SIGTERM like SIGINT: end the loop, write what was recorded, exit 0.
-    signal.signal(signal.SIGTERM, _interrupt)
     rc = 0
     try:
         try:
