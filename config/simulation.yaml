@@ -3,6 +3,7 @@
 # Matrices are flat lists, row-major (9 numbers); a diagonal gain is the list of its diagonal.
 line_detector:
   ros__parameters:
+    opencv_threads: 1             # OpenCV parallel-loop threads in this process (1: small images, small computer)
     # The detector thresholds are parameters too, under the names of
     # vision.detector.DetectorParams (defaults, ranges and meaning there; the node declares
     # them all with those descriptors). Override any of them here, e.g.
@@ -75,6 +76,7 @@ inner_loop:
     command_durability: volatile  # borders, references, wrench: volatile | transient_local (late subscriptions get the last 10)
 simulator:
   ros__parameters:
+    opencv_threads: 1             # OpenCV parallel-loop threads in this process (1: small images, small computer)
     r_C: [0.0, 0.0, 0.0]          # [m], camera offset in B (as the controllers')
     q_star: [0.0, 1.9901, 0.0]    # for the recorded height error
     # True model = Table 1

@@ -1625,3 +1625,20 @@ def test_inner_loop_trigger_imu_references_are_quiet_until_a_tick_waits(ctx, mon
         assert t0 + 20_000_000 in node._refs  # drained by the watchdog
     finally:
         rig.close()
+
+
+@pytest.mark.parametrize("n", [1, 2])
+def test_line_detector_sets_opencv_threads(ctx, n):
+    """``opencv_threads``: the process's OpenCV thread count, set when the node starts."""
+    import cv2
+
+    before = cv2.getNumThreads()
+    cv2.setNumThreads(4 if n != 4 else 3)
+    try:
+        rig = _detector_rig(ctx, opencv_threads=n)
+        try:
+            assert cv2.getNumThreads() == n
+        finally:
+            rig.close()
+    finally:
+        cv2.setNumThreads(before)

@@ -823,6 +823,20 @@ class TickGrid:
         return True
 
 
+OPENCV_THREADS_DOC = (
+    "threads of OpenCV's parallel loops in this process (cv2.setNumThreads at start). 1 "
+    "(default): the images here are small, and on a small computer a thread pool per process "
+    "costs more CPU than it saves (in a lockstep run on 2 cores the detector used 15 % less CPU "
+    "with 1 than with OpenCV's default of one per core)")
+
+
+def set_opencv_threads(n: int) -> None:
+    """``cv2.setNumThreads(n)`` (process-wide), for the parameter ``opencv_threads``."""
+    import cv2
+
+    cv2.setNumThreads(int(n))
+
+
 # ======================================================================== stop signals
 class _StopSignals:
     """SIGINT and SIGTERM handled by this process instead of rclpy's signal handler.

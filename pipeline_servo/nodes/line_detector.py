@@ -38,6 +38,7 @@ from sensor_msgs.msg import CameraInfo, CompressedImage, Image
 
 from pipeline_servo.nodes.common import (
     COMMAND_DURABILITY_DOC,
+    OPENCV_THREADS_DOC,
     CameraInfoFields,
     Counters,
     Diagnostics,
@@ -53,6 +54,7 @@ from pipeline_servo.nodes.common import (
     polygon_from_borders,
     run_node,
     sensor_qos,
+    set_opencv_threads,
 )
 from pipeline_servo.vision.camera import CameraModel, CameraModelError
 from pipeline_servo.vision.detector import (
@@ -113,6 +115,7 @@ NODE_SPECS: tuple[ParamSpec, ...] = (
               read_only=True, choices=("best_effort", "reliable")),
     ParamSpec("command_durability", "volatile", COMMAND_DURABILITY_DOC, read_only=True,
               choices=("volatile", "transient_local")),
+    ParamSpec("opencv_threads", 1, OPENCV_THREADS_DOC, (1, 64), read_only=True),
 )
 
 
@@ -136,6 +139,7 @@ class LineDetectorNode(Node):
         self.counters = Counters(self.diag)
         self._values = declare_parameters(self, DETECTOR_SPECS + NODE_SPECS, _validate,
                                           self._on_params)
+        set_opencv_threads(self._values["opencv_threads"])
         self._dparams = DetectorParams.from_params({k: self._values[k] for k in DETECTOR_KEYS})
         self._info: CameraInfoFields | None = None
         self._info_key: tuple[Any, ...] | None = None

@@ -99,6 +99,7 @@ from pipeline_servo.model import ModelError, VehicleModel
 from pipeline_servo.nodes.cdr import clock_cdr, image_cdr, imu_cdr
 from pipeline_servo.nodes.common import (
     COMMAND_QOS,
+    OPENCV_THREADS_DOC,
     Counters,
     Diagnostics,
     MessageError,
@@ -111,6 +112,7 @@ from pipeline_servo.nodes.common import (
     init_without_signal_handlers,
     make_header,
     sensor_qos,
+    set_opencv_threads,
     stamp_to_ns,
     stamped_vectors,
     teardown_guard,
@@ -247,6 +249,7 @@ PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec("thruster_lever_vertical", _THR.lever_vertical, "heave/pitch pair lever [m]",
               (0.01, 2.0), read_only=True),
     # --- I/O
+    ParamSpec("opencv_threads", 1, OPENCV_THREADS_DOC, (1, 64), read_only=True),
     ParamSpec("sensor_qos", "reliable", "QoS of camera, IMU and DVL publishers "
               "(reliable also serves best-effort subscribers)", read_only=True,
               choices=("best_effort", "reliable")),
@@ -343,6 +346,7 @@ class SimulatorNode(Node):
             self.get_logger().info("use_sim_time ignored: the simulator publishes /clock")
         v = declare_parameters(self, PARAMS, validate=_validate)
         self.v = v
+        set_opencv_threads(v["opencv_threads"])  # the renderer's remaps and filters
         self.counters = Counters()
         self.diag = Diagnostics(self)  # published from the loop (its timer never fires here)
         # --- pure cores (the plant state is never shared with a controller)
