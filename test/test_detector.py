@@ -594,7 +594,8 @@ def test_projection_pairs_need_only_a_weak_interior_contrast():
     frames = _bench_frames((219, 483, 647, 671, 896, 1416), CAM)
     assert all(res.truth.fully_in_view for res in frames)
     found = {name: _correct_detections(frames, kw, name)
-             for name, kw in (("new", {}), ("old", {"proj_interior_ratio": 0.8}))}
+             for name, kw in (("new", {}), ("old", {"proj_interior_ratio": 0.8,
+                                                    "proj_interior_across": False}))}
     assert found["new"] >= 5 and found["old"] <= 1, found  # the test can fail
 
 
@@ -684,9 +685,11 @@ def test_a_sharp_border_beside_a_soft_shadow_edge_is_no_thin_line_side():
     # close pipes on gravel (benchmark frames, 640x480, 1.2 and 1.4 m): a sharp border has the
     # soft edge of the pipe's shadow (or shading) 5-12 px beside it, with the opposite step,
     # which made it the side of a "thin line"; both sides of a real thin line are blurred alike
+    # (the Canny/Hough searches only: the projection search may find a pipe they lost)
     frames = _bench_frames((130, 1262), CAM)
     assert all(res.truth.fully_in_view for res in frames)
-    found = {name: _correct_detections(frames, kw, name)
+    off = {"projection_search": False}
+    found = {name: _correct_detections(frames, {**off, **kw}, name)
              for name, kw in (("new", {}), ("old", {"thin_line_twin_sharpness_ratio": 0.0}))}
     assert found["new"] == 2 and found["old"] == 0, found  # the test can fail
 
@@ -738,3 +741,14 @@ def test_projection_borders_keep_the_strip_line_when_it_is_better_supported():
     frames = _bench_frames((269,), CAM)
     assert frames[0].truth.in_view and not frames[0].truth.fully_in_view
     assert _wrong_detections(frames, CAM, {}) == 0
+
+
+def test_projection_interior_is_taken_across_the_band():
+    # a far pipe on gravel in moderately turbid water (benchmark frame, 640x480, 3.7 m) with
+    # large growth patches along its centre line: the centre line alone is at the floor's
+    # level in the minus-blue channel, the band at 1/4, 1/2 and 3/4 of its width is not
+    frames = _bench_frames((230,), CAM)
+    assert frames[0].truth.fully_in_view
+    found = {name: _correct_detections(frames, kw, name)
+             for name, kw in (("new", {}), ("old", {"proj_interior_across": False}))}
+    assert found == {"new": 1, "old": 0}, found  # the test can fail

@@ -93,7 +93,8 @@ keeps Canny + ``cv2.HoughLines`` at its heart and adds what makes it reliable:
    with ``proj_stations`` long-averaged profiles and the per-line tests (refitted, and with
    ``proj_keep_strip_line`` also on the strip line itself, the better supported passing
    measurement taken), and paired with every pair test of step 6 and of the colour channel
-   (the interior test with ``proj_interior_ratio``), the band-profile tests whatever the
+   (the interior test with ``proj_interior_ratio``, across the band with
+   ``proj_interior_across``), the band-profile tests whatever the
    confidence (a pair too narrow for them, ``≤ 4 band_step_px``, is rejected).
 8. **Tracking** (``tracking``): the borders are predicted with constant velocity; the predicted
    borders are first re-measured directly (``track_direct``, search ``±track_search_px``, no
@@ -412,6 +413,12 @@ class DetectorParams:
     proj_inlier_tol_px: float = _p(
         2.0, 0.1, 10.0, "inlier_tol_px of that measurement [px, scaled; not below "
         "inlier_tol_px] (the edge points of a soft border scatter more)")
+    proj_interior_across: bool = _p(
+        True, None, None, "the interior test of a projection pair (proj_interior_ratio) takes "
+        "the band at 1/4, 1/2 and 3/4 of its width, not only its centre line: in the minus-blue "
+        "channel a far pipe's lit centre line is near the floor's level and growth patches "
+        "along it hide the pipe there (benchmark at 640×480, seed 1: 1 more correct far pipe, "
+        "nothing else changed)")
     proj_keep_strip_line: bool = _p(
         True, None, None, "a projection border is also measured on the strip-refined line "
         "itself (no refit), and that measurement is taken when it passes the per-line tests "
@@ -1250,13 +1257,16 @@ class LineDetector:
                 return True
         return False
 
-    def _coloured_interior(self, m1: _Measured, m2: _Measured, ratio: float) -> bool:
+    def _coloured_interior(self, m1: _Measured, m2: _Measured, ratio: float,
+                           fractions: tuple[float, ...] = (0.5,)) -> bool:
         """Colour channel: whether the centre line between the borders differs from the floor.
 
-        At 16 stations along ``m1``'s inlier span: the centre point between the borders and the
-        points ``mean(far_window_px)`` outside each border; the medians of
-        ``polarity × (centre − outside_i)`` must reach ``ratio × |step_i|`` (``ratio``:
-        ``colour_interior_ratio``, or ``proj_interior_ratio`` for a projection pair).
+        At 16 stations along ``m1``'s inlier span: the points at ``fractions`` of the way
+        between the borders (the centre point by default; 1/4, 1/2, 3/4 for a projection pair
+        with ``proj_interior_across``) and the points ``mean(far_window_px)`` outside each
+        border; the medians of ``polarity × (inside − outside_i)`` must reach ``ratio ×
+        |step_i|`` (``ratio``: ``colour_interior_ratio``, or ``proj_interior_ratio`` for a
+        projection pair).
         """
         p = self.params
         l1, l2 = m1.line, m2.line
@@ -1267,16 +1277,17 @@ class LineDetector:
         pts = m1.ends[0][None, :] + t[:, None] * (m1.ends[1] - m1.ends[0])[None, :]
         d2 = pts @ l2[:2] + l2[2]
         on2 = pts - d2[:, None] * l2[None, :2]
-        mid = 0.5 * (pts + on2)
+        fr = np.asarray(fractions, dtype=float)
+        mid = (pts[None, :, :] + fr[:, None, None] * (on2 - pts)[None, :, :]).reshape(-1, 2)
         far = 0.5 * (p.far_window_px[0] + p.far_window_px[1]) * self._px_scale
         out1 = pts - (s1 * far) * l1[None, :2]
         out2 = on2 - (s2 * far) * l2[None, :2]
         P = self._to_image_px(np.concatenate([mid, out1, out2])).astype(np.float32)
         v = cv2.remap(self._gray_f, P.reshape(1, -1, 2), None, cv2.INTER_LINEAR,
-                      borderMode=cv2.BORDER_REPLICATE).reshape(3, 16).astype(float)
+                      borderMode=cv2.BORDER_REPLICATE).reshape(fr.size + 2, 16).astype(float)
         pol = float(self._polarity)
-        d_1 = float(np.median(pol * (v[0] - v[1])))
-        d_2 = float(np.median(pol * (v[0] - v[2])))
+        d_1 = float(np.median(pol * (v[:-2] - v[-2][None, :])))
+        d_2 = float(np.median(pol * (v[:-2] - v[-1][None, :])))
         return d_1 >= ratio * m1.abs_step and d_2 >= ratio * m2.abs_step
 
     def _colour_steps_consistent(self, m1: _Measured, m2: _Measured) -> bool:
@@ -1564,7 +1575,8 @@ class LineDetector:
                     continue  # the floor's pattern runs through the band
             if self._polarity:
                 ratio = p.proj_interior_ratio if projected else p.colour_interior_ratio
-                if not self._coloured_interior(m1, m2, ratio):
+                fr = (0.25, 0.5, 0.75) if projected and p.proj_interior_across else (0.5,)
+                if not self._coloured_interior(m1, m2, ratio, fr):
                     continue
             elif (min(abs(m1.step) / max(m1.abs_step, 1e-6),
                       abs(m2.step) / max(m2.abs_step, 1e-6)) < p.grey_step_consistency
