@@ -856,6 +856,7 @@ class _StopSignals:
         self.installed = False
         self._lock = threading.Lock()
         self._guards: list[Any] = []
+        self._sockets: tuple[Any, Any] | None = None  # the wake-up pair, open for life
 
     def install(self) -> None:
         """Handle SIGINT/SIGTERM as described above; from the main thread, before ``rclpy.init``."""
@@ -865,7 +866,7 @@ class _StopSignals:
 
         r, w = socket.socketpair()
         w.setblocking(False)
-        self._sockets = (r, w)  # kept open for the life of the process
+        self._sockets = (r, w)
         signal.set_wakeup_fd(w.fileno(), warn_on_full_buffer=False)
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, self._handler)
