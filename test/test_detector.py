@@ -752,3 +752,22 @@ def test_projection_interior_is_taken_across_the_band():
     found = {name: _correct_detections(frames, kw, name)
              for name, kw in (("new", {}), ("old", {"proj_interior_across": False}))}
     assert found == {"new": 1, "old": 0}, found  # the test can fail
+
+
+def test_projection_pair_is_rejected_when_the_pipe_continues_beyond_a_border():
+    # a pipe partly in view in a corner (sand, clear water, benchmark frame, 640x480): with the
+    # projections on the finer pyramid level (proj_width_px 320) its visible border is paired
+    # with the edge of a growth patch inside it, and beyond the patch lies the pipe again, at
+    # the band's level in the band profile (0.8 of the way from the outside level to it)
+    wide = {"proj_width_px": 320}
+    frames = _bench_frames((1021,), CAM)
+    assert frames[0].truth.in_view and not frames[0].truth.fully_in_view
+    n_wrong = {"new": _wrong_detections(frames, CAM, wide),
+               "old": _wrong_detections(frames, CAM, {**wide, "proj_max_outer_return": 10.0})}
+    assert n_wrong == {"new": 0, "old": 1}, n_wrong  # the test can fail
+    # beyond a true pipe's borders the floor stays at its level (about 0): a far pipe on
+    # gravel in moderately turbid water (3.8 m, borders 5 and 8 DN) and a pipe in murky water
+    # (1.6 m) that this level finds are kept
+    frames = _bench_frames((856, 951), CAM)
+    assert all(res.truth.fully_in_view for res in frames)
+    assert _correct_detections(frames, wide, "new") == 2

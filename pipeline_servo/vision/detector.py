@@ -95,7 +95,10 @@ keeps Canny + ``cv2.HoughLines`` at its heart and adds what makes it reliable:
    measurement taken), and paired with every pair test of step 6 and of the colour channel
    (the interior test with ``proj_interior_ratio``, across the band with
    ``proj_interior_across``), the band-profile tests whatever the
-   confidence (a pair too narrow for them, ``≤ 4 band_step_px``, is rejected).
+   confidence (a pair too narrow for them, ``≤ 4 band_step_px``, is rejected), and the
+   outer-return test (``proj_max_outer_return``, :meth:`LineDetector._outer_return`: beyond
+   each border the floor's level, not the pipe again, as beyond a growth edge inside a pipe
+   partly in view).
 8. **Tracking** (``tracking``): the borders are predicted with constant velocity; the predicted
    borders are first re-measured directly (``track_direct``, search ``±track_search_px``, no
    Canny/Hough); when that fails, Canny + Hough run in a band of ``±track_roi_px`` around each
@@ -419,6 +422,13 @@ class DetectorParams:
         "channel a far pipe's lit centre line is near the floor's level and growth patches "
         "along it hide the pipe there (benchmark at 640×480, seed 1: 1 more correct far pipe, "
         "nothing else changed)")
+    proj_max_outer_return: float = _p(
+        0.5, 0.0, 10.0, "a projection pair is rejected when, in the window beyond either border's "
+        "outer side window (side_window_px, as wide), the band profile returns more than this "
+        "fraction of the way from the level outside the border to the band's level inside it "
+        "(0.5: nearer the band's level): outside a pipe lies the floor, while a border paired "
+        "with the edge of a growth patch inside a pipe partly in view has the pipe again beyond "
+        "the patch (10 = off)")
     proj_keep_strip_line: bool = _p(
         True, None, None, "a projection border is also measured on the strip-refined line "
         "itself (no refit), and that measurement is taken when it passes the per-line tests "
@@ -1327,7 +1337,7 @@ class LineDetector:
         return True
 
     def _band_profile(
-        self, m1: _Measured, m2: _Measured, n_stations: int = 32
+        self, m1: _Measured, m2: _Measured, n_stations: int = 32, span: float = 0.6
     ) -> tuple[NDArray[np.float64], NDArray[np.float64], float]:
         r"""Projection profile across the band of a pair: ``(u, P(u), width_px)``.
 
@@ -1336,7 +1346,8 @@ class LineDetector:
         median over the stations of the image (the current channel) at ``u`` — a robust
         Radon-like projection along the pipe that averages out floor texture, growth patches
         and field joints. Samples outside the image are ``nan`` (so is ``P`` where every
-        station is outside). ``u`` spans ``[-0.6, 1.6]`` with about 1 px steps (at most 481).
+        station is outside). ``u`` spans ``[-span, 1 + span]`` with about 1 px steps (at most
+        481 samples at the default ``span`` 0.6).
         """
         l1, l2 = m1.line, m2.line
         w1 = np.array([-l1[1], l1[0]])
@@ -1355,8 +1366,9 @@ class LineDetector:
         k = np.linspace(0, len(pts) - 1, min(n_stations, len(pts))).round().astype(int)
         pts, on2 = pts[k], on2[k]
         width = float(np.median(np.hypot(*(on2 - pts).T)))
-        n_u = int(np.clip(round(2.2 * width), 44, 480)) + 1
-        u = np.linspace(-0.6, 1.6, n_u)
+        ext = 1.0 if span == 0.6 else (1.0 + 2.0 * span) / 2.2  # about 1 px steps
+        n_u = int(np.clip(round(2.2 * width * ext), 44, 480 * ext)) + 1
+        u = np.linspace(-span, 1.0 + span, n_u)
         P = pts[:, None, :] + u[None, :, None] * (on2 - pts)[:, None, :]
         Pi = self._to_image_px(P).astype(np.float32)
         v = cv2.remap(self._gray_f, Pi, None, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
@@ -1471,6 +1483,44 @@ class LineDetector:
             rough = float(np.abs(Pin - run).max()) / max(min(steps), 1e-6)
         return sal, over, rough, tex_in, tex_out, outer
 
+    def _outer_return(self, m1: _Measured, m2: _Measured) -> float:
+        """How far the profile beyond a border returns to the band's level (the larger of two).
+
+        On the band profile (:meth:`_band_profile`, extended beyond the borders as needed):
+        with the medians ``in_i`` over the side window ``[n, f]`` (:meth:`_side_windows`)
+        inside border ``i``, ``out_i`` over ``[n, f]`` outside it and ``beyond_i`` over the
+        next window out, ``[f, 2f − n]``, ``(beyond_i − out_i) / (in_i − out_i)``. Outside a
+        pipe's border lies the floor, which stays at the floor's level beyond the side window
+        (about 0); a border paired with the edge of a growth patch inside a pipe that is only
+        partly in view has the pipe again beyond the patch, at the band's level (about 1).
+        The window is as narrow as the side windows so that the floor's own shading (the
+        light cone's fall-off) changes little across it. A side whose windows are not in the
+        image gives no value (``-inf`` when neither does).
+        """
+        n_px, f_px = self._side_windows()
+        w0 = self._pair_width(m1.line, m2.line)
+        if not w0 >= 1.0:
+            return -math.inf
+        reach = 2.0 * f_px - n_px
+        u, P, W = self._band_profile(m1, m2, span=max(0.6, (reach + 1.0) / w0))
+        x = u * W
+        fin = np.isfinite(P)
+
+        def level(a: float, z: float) -> float:
+            v = P[(x >= a) & (x <= z) & fin]
+            return float(np.median(v)) if v.size else math.nan
+
+        worst = -math.inf
+        for x0, s_in in ((0.0, 1.0), (W, -1.0)):
+            l_in = level(*sorted((x0 + s_in * n_px, x0 + s_in * f_px)))
+            l_out = level(*sorted((x0 - s_in * n_px, x0 - s_in * f_px)))
+            l_far = level(*sorted((x0 - s_in * f_px, x0 - s_in * reach)))
+            st = l_in - l_out
+            if not (math.isfinite(st) and math.isfinite(l_far)) or abs(st) < 1e-6:
+                continue
+            worst = max(worst, (l_far - l_out) / st)
+        return worst
+
     def _band_texture(
         self, x: NDArray[np.float64], P: NDArray[np.float64], fin: NDArray[np.bool_],
         W: float, step: float,
@@ -1561,6 +1611,9 @@ class LineDetector:
                 sal, over, rough, t_in, t_out, outer = self._band_tests(m1, m2)
                 if projected and math.isinf(sal):
                     continue  # too narrow for the band tests a projection pair must pass
+                if projected and self._outer_return(m1, m2) > p.proj_max_outer_return:
+                    self._count("rejected_outer_return")
+                    continue  # a border paired with an edge inside a pipe partly in view
                 if gated and (sal < p.band_min_salience or over > p.band_max_overshoot
                               or rough > p.band_max_roughness
                               or outer < p.band_min_outer_salience):
