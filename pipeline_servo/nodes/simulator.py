@@ -805,8 +805,8 @@ class SimulatorNode(Node):
                 # control tick's wrench wait runs all ready callbacks before and after it)
                 pump.pump(0.0)
             # in-process renderer with a camera latency: the frame of this step is rendered
-            # after the step's sensors are out, while the controllers compute (same state, same
-            # frame: the physics has not run yet)
+            # from this step's plant state after the sensors of this or the next control tick
+            # are out, while the inner loop computes (same state, same frame)
             if cam.due(t_ns):
                 if self.render_proc is None and self.camera_latency_ns > 0:
                     self._frame_later = (t_ns, self.state)
