@@ -113,12 +113,6 @@ LATCHED_COMMAND_QOS = QoSProfile(
 """:data:`COMMAND_QOS` with transient-local durability: a reader that matches a writer late
 still gets the writer's last 10 messages (both ends must be transient-local)."""
 
-COMMAND_DURABILITY_DOC = (
-    "durability of borders, references and wrench: volatile (matches every publisher and "
-    "subscriber) or transient_local (a subscription that matches late still gets the last 10 "
-    "messages; it then needs transient_local publishers: the lockstep scenarios, where a first "
-    "message lost to a late DDS match would change the run)")
-
 
 def command_qos(durability: str) -> QoSProfile:
     """QoS of borders, references and wrench for the parameter ``command_durability``."""
@@ -592,6 +586,25 @@ class ParamSpec:
         return None
 
 
+COMMAND_DURABILITY_SPEC = ParamSpec(
+    "command_durability", "volatile",
+    "durability of borders, references and wrench: volatile (matches every publisher and "
+    "subscriber) or transient_local (a subscription that matches late still gets the last 10 "
+    "messages; it then needs transient_local publishers: the lockstep scenarios, where a first "
+    "message lost to a late DDS match would change the run)",
+    read_only=True, choices=("volatile", "transient_local"))
+"""The parameter of :func:`command_qos`, declared by the detector, the outer and the inner loop."""
+
+OPENCV_THREADS_SPEC = ParamSpec(
+    "opencv_threads", 1,
+    "threads of OpenCV's parallel loops in this process (cv2.setNumThreads at start). 1 "
+    "(default): the images here are small, and on a small computer a thread pool per process "
+    "costs more CPU than it saves (in a lockstep run on 2 cores the detector used 15 % less CPU "
+    "with 1 than with OpenCV's default of one per core)",
+    (1, 64), read_only=True)
+"""The parameter of :func:`set_opencv_threads`, declared by the detector and the simulator."""
+
+
 def declare_parameters(
     node: Node,
     specs: Iterable[ParamSpec],
@@ -821,13 +834,6 @@ class TickGrid:
             return False
         self._n = self._first_at_or_after(t_ns + 1)
         return True
-
-
-OPENCV_THREADS_DOC = (
-    "threads of OpenCV's parallel loops in this process (cv2.setNumThreads at start). 1 "
-    "(default): the images here are small, and on a small computer a thread pool per process "
-    "costs more CPU than it saves (in a lockstep run on 2 cores the detector used 15 % less CPU "
-    "with 1 than with OpenCV's default of one per core)")
 
 
 def set_opencv_threads(n: int) -> None:

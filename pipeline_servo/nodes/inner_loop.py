@@ -68,7 +68,7 @@ from pipeline_servo.control.outer_loop import Reference
 from pipeline_servo.model import ModelError, VehicleModel
 from pipeline_servo.nodes.cdr import vectors_cdr
 from pipeline_servo.nodes.common import (
-    COMMAND_DURABILITY_DOC,
+    COMMAND_DURABILITY_SPEC,
     Counters,
     Diagnostics,
     ImuSample,
@@ -166,8 +166,7 @@ PARAMS: tuple[ParamSpec, ...] = (
               read_only=True),
     ParamSpec("sensor_qos", "best_effort", "QoS of /imu/data and /dvl/twist", read_only=True,
               choices=("best_effort", "reliable")),
-    ParamSpec("command_durability", "volatile", COMMAND_DURABILITY_DOC, read_only=True,
-              choices=("volatile", "transient_local")),
+    COMMAND_DURABILITY_SPEC,
 )
 
 

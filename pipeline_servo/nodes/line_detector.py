@@ -37,8 +37,8 @@ from rclpy.node import Node
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image
 
 from pipeline_servo.nodes.common import (
-    COMMAND_DURABILITY_DOC,
-    OPENCV_THREADS_DOC,
+    COMMAND_DURABILITY_SPEC,
+    OPENCV_THREADS_SPEC,
     CameraInfoFields,
     Counters,
     Diagnostics,
@@ -113,9 +113,8 @@ NODE_SPECS: tuple[ParamSpec, ...] = (
               (-1.0, 1.0), read_only=True, length=9),
     ParamSpec("sensor_qos", "best_effort", "QoS of the image and camera_info topics",
               read_only=True, choices=("best_effort", "reliable")),
-    ParamSpec("command_durability", "volatile", COMMAND_DURABILITY_DOC, read_only=True,
-              choices=("volatile", "transient_local")),
-    ParamSpec("opencv_threads", 1, OPENCV_THREADS_DOC, (1, 64), read_only=True),
+    COMMAND_DURABILITY_SPEC,
+    OPENCV_THREADS_SPEC,
 )
 
 

@@ -91,7 +91,7 @@ from pipeline_servo.control.outer_loop import (
 from pipeline_servo.geometry import E1, E2, R_BODY_FROM_OPTICAL_DOWN, Vec3, so3_exp
 from pipeline_servo.nodes.cdr import vectors_cdr
 from pipeline_servo.nodes.common import (
-    COMMAND_DURABILITY_DOC,
+    COMMAND_DURABILITY_SPEC,
     BorderArray,
     Counters,
     Diagnostics,
@@ -176,8 +176,7 @@ PARAMS: tuple[ParamSpec, ...] = (
               read_only=True),
     ParamSpec("sensor_qos", "best_effort", "QoS of /imu/data and /camera/camera_info",
               read_only=True, choices=("best_effort", "reliable")),
-    ParamSpec("command_durability", "volatile", COMMAND_DURABILITY_DOC, read_only=True,
-              choices=("volatile", "transient_local")),
+    COMMAND_DURABILITY_SPEC,
     ParamSpec("record_csv", "", "write every published tick (stamp, U, q, δ1, V_r, Ω_r) to "
               "this CSV file, one flushed line per tick ('' = no record; "
               "tools.run_summary.SERVO_COLUMNS)", read_only=True),
@@ -400,13 +399,15 @@ class OuterLoopNode(Node):
         self._pending.append(imu)
         self._serve_pending()
 
-    def _missing_borders(self, t_ns: int) -> int | None:
-        """Newest announced image stamp ``≤ t − feature_latency`` whose borders are missing."""
+    def _missing_images(self, t_ns: int) -> list[int]:
+        """Announced image stamps ``≤ t − feature_latency`` whose borders are missing."""
         last_b = self._borders[-1][0] if self._borders else -1
         t_use = t_ns - self._latency_ns
-        cand = [s for s in self._announced if s <= t_use and s > last_b and s not in
-                self._given_up]
-        return max(cand) if cand else None
+        return [s for s in self._announced if last_b < s <= t_use and s not in self._given_up]
+
+    def _missing_borders(self, t_ns: int) -> int | None:
+        """Newest announced image stamp ``≤ t − feature_latency`` whose borders are missing."""
+        return max(self._missing_images(t_ns), default=None)
 
     def _serve_pending(self) -> None:
         """Serve the waiting ticks in order, up to the first that still waits for borders.
@@ -437,17 +438,12 @@ class OuterLoopNode(Node):
         waited = (self._steady.now().nanoseconds - self._pending_since_ns) * 1e-9
         if waited < self._values["borders_wait_s"]:
             return
-        t_ns = self._pending[0].stamp_ns
-        s = self._missing_borders(t_ns)
-        if s is not None:
-            # every image this tick waits for is given up (the newest first), so that it is
-            # served now, with the borders it has
-            given_up = {g for g in self._given_up if g in self._announced}
-            missing: int | None = s
-            while missing is not None:
-                given_up.add(missing)
-                self._given_up = given_up
-                missing = self._missing_borders(t_ns)
+        missing = self._missing_images(self._pending[0].stamp_ns)
+        if missing:
+            # every image this tick waits for is given up, so that it is served now, with the
+            # borders it has
+            s = max(missing)
+            self._given_up = {g for g in self._given_up if g in self._announced} | set(missing)
             self.counters.inc("borders_wait_timeouts")
             self.get_logger().warning(
                 f"no borders for the image stamped {s * 1e-9:.3f} s after "

@@ -99,7 +99,7 @@ from pipeline_servo.model import ModelError, VehicleModel
 from pipeline_servo.nodes.cdr import clock_cdr, image_cdr, imu_cdr
 from pipeline_servo.nodes.common import (
     COMMAND_QOS,
-    OPENCV_THREADS_DOC,
+    OPENCV_THREADS_SPEC,
     Counters,
     Diagnostics,
     MessageError,
@@ -249,7 +249,7 @@ PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec("thruster_lever_vertical", _THR.lever_vertical, "heave/pitch pair lever [m]",
               (0.01, 2.0), read_only=True),
     # --- I/O
-    ParamSpec("opencv_threads", 1, OPENCV_THREADS_DOC, (1, 64), read_only=True),
+    OPENCV_THREADS_SPEC,
     ParamSpec("sensor_qos", "reliable", "QoS of camera, IMU and DVL publishers "
               "(reliable also serves best-effort subscribers)", read_only=True,
               choices=("best_effort", "reliable")),

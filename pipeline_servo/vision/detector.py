@@ -1366,7 +1366,7 @@ class LineDetector:
         k = np.linspace(0, len(pts) - 1, min(n_stations, len(pts))).round().astype(int)
         pts, on2 = pts[k], on2[k]
         width = float(np.median(np.hypot(*(on2 - pts).T)))
-        ext = 1.0 if span == 0.6 else (1.0 + 2.0 * span) / 2.2  # about 1 px steps
+        ext = (1.0 + 2.0 * span) / 2.2  # about 1 px steps (1 at the default span)
         n_u = int(np.clip(round(2.2 * width * ext), 44, 480 * ext)) + 1
         u = np.linspace(-span, 1.0 + span, n_u)
         P = pts[:, None, :] + u[None, :, None] * (on2 - pts)[:, None, :]
