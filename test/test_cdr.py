@@ -12,7 +12,7 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Imu
 
 from pipeline_servo.nodes import cdr
-from pipeline_servo.nodes.common import (
+from pipeline_servo.nodes.messages import (
     MessageError,
     accel_from_msg,
     accel_stamped_msg,
@@ -159,7 +159,7 @@ def _image_padding(frame: str, encoding: str) -> set[int]:
 def test_image_bytes_are_rclpys_but_for_the_padding(frame: str, encoding: str, shape) -> None:
     from sensor_msgs.msg import Image
 
-    from pipeline_servo.nodes.common import image_msg, make_header
+    from pipeline_servo.nodes.messages import image_msg, make_header
     from pipeline_servo.vision.image_codec import encode_image
 
     a = np.random.default_rng(len(frame)).integers(0, 256, shape, dtype=np.uint8)

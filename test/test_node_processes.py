@@ -149,7 +149,14 @@ def test_outer_and_inner_loop_processes_chain_every_tick(graph, capsys):
     from rclpy.executors import SingleThreadedExecutor
 
     from pipeline_servo.geometry import R_to_quat, euler_to_R
-    from pipeline_servo.nodes import common
+    from pipeline_servo.nodes.messages import (
+        dvl_msg,
+        imu_msg,
+        make_header,
+        polygon_from_borders,
+        stamp_to_ns,
+    )
+    from pipeline_servo.nodes.qos import COMMAND_QOS, RELIABLE_SENSOR_QOS
 
     qos = ["-p", "sensor_qos:=reliable"]
     procs = {"outer_loop": _start("outer_loop", *qos, "-p", "sync_with_camera:=false"),
@@ -160,16 +167,15 @@ def test_outer_and_inner_loop_processes_chain_every_tick(graph, capsys):
     got: list[WrenchStamped] = []
 
     def stamps() -> list[int]:
-        return [common.stamp_to_ns(m.header.stamp) for m in got]
+        return [stamp_to_ns(m.header.stamp) for m in got]
 
-    node.create_subscription(WrenchStamped, "/control/wrench", got.append, common.COMMAND_QOS)
-    pub_imu = node.create_publisher(type(common.imu_msg(0, "b", (0, 0, 0, 1), (0, 0, 0))),
-                                    "/imu/data", common.RELIABLE_SENSOR_QOS)
-    pub_dvl = node.create_publisher(type(common.dvl_msg(0, "b", (0, 0, 0))), "/dvl/twist",
-                                    common.RELIABLE_SENSOR_QOS)
-    pub_b = node.create_publisher(type(common.polygon_from_borders(common.make_header(0, "c"),
-                                                                   None)),
-                                  "/pipeline/borders", common.COMMAND_QOS)
+    node.create_subscription(WrenchStamped, "/control/wrench", got.append, COMMAND_QOS)
+    pub_imu = node.create_publisher(type(imu_msg(0, "b", (0, 0, 0, 1), (0, 0, 0))),
+                                    "/imu/data", RELIABLE_SENSOR_QOS)
+    pub_dvl = node.create_publisher(type(dvl_msg(0, "b", (0, 0, 0))), "/dvl/twist",
+                                    RELIABLE_SENSOR_QOS)
+    pub_b = node.create_publisher(type(polygon_from_borders(make_header(0, "c"), None)),
+                                  "/pipeline/borders", COMMAND_QOS)
     try:
         _wait_for_nodes(node, {"outer_loop", "inner_loop"}, procs)
         end = time.monotonic() + 20.0
@@ -180,15 +186,15 @@ def test_outer_and_inner_loop_processes_chain_every_tick(graph, capsys):
             ex.spin_once(timeout_sec=0.05)
         ex.spin_once(timeout_sec=0.3)
         q = R_to_quat(euler_to_R(0.02, -0.01, 0.1))
-        pub_b.publish(common.polygon_from_borders(common.make_header(0, "c"), None))
+        pub_b.publish(polygon_from_borders(make_header(0, "c"), None))
 
         def tick(k: int, wait_s: float) -> bool:
             """Publish IMU sample k (and a DVL sample every 20th); on a control tick wait
             up to ``wait_s`` for its wrench. True when the tick's wrench came."""
             t = k * 10_000_000
             if k % 20 == 0:
-                pub_dvl.publish(common.dvl_msg(t, "base_link", (0.1, 0.0, 0.0)))
-            pub_imu.publish(common.imu_msg(t, "base_link", q, (0.0, 0.01, 0.0)))
+                pub_dvl.publish(dvl_msg(t, "base_link", (0.1, 0.0, 0.0)))
+            pub_imu.publish(imu_msg(t, "base_link", q, (0.0, 0.01, 0.0)))
             if k % 2:
                 return True
             deadline = time.monotonic() + wait_s
@@ -262,7 +268,7 @@ def test_teardown_guard_exits_when_the_teardown_hangs(hang):
     status it was going to have, saying so; one that finishes in time changes nothing."""
     code = (
         "import sys, time\n"
-        "from pipeline_servo.nodes.common import teardown_guard\n"
+        "from pipeline_servo.nodes.runtime import teardown_guard\n"
         "with teardown_guard('probe', lambda: 3, timeout_s=0.5):\n"
         f"    time.sleep({30.0 if hang else 0.1})\n"
         "print('after the teardown')\n"
@@ -282,7 +288,7 @@ def test_teardown_guard_exits_when_the_teardown_hangs(hang):
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
 @pytest.mark.parametrize("spin", ["pump", "executor"])
 def test_a_signal_leaves_the_context_to_the_main_thread(sig, spin):
-    """SIGINT/SIGTERM (``common.STOP_SIGNALS``): the main thread leaves its loop and closes its
+    """SIGINT/SIGTERM (``runtime.STOP_SIGNALS``): the main thread leaves its loop and closes its
     outputs while the context is still valid, and shuts it down itself. rclpy's own handler
     shut the context down from another thread while the main thread could be inside a wait,
     a take or a publish on it (the SIGSEGV seen now and then in ``sim_loop.sh`` runs); with it,
@@ -290,7 +296,7 @@ def test_a_signal_leaves_the_context_to_the_main_thread(sig, spin):
     code = (
         "import sys\n"
         "from rclpy.node import Node\n"
-        "from pipeline_servo.nodes import common\n"
+        "from pipeline_servo.nodes import runtime\n"
         "class Probe(Node):\n"
         "    def __init__(self):\n"
         "        super().__init__('signal_probe')\n"
@@ -302,7 +308,7 @@ def test_a_signal_leaves_the_context_to_the_main_thread(sig, spin):
         "            print('spinning', flush=True)\n"
         "    def close_outputs(self):\n"
         "        print(f'context ok at close: {self.context.ok()}', flush=True)\n"
-        "sys.exit(common.run_node(Probe, ['signal_probe']))\n"
+        "sys.exit(runtime.run_node(Probe, ['signal_probe']))\n"
     )
     env = _env()
     env["PIPELINE_SERVO_SPIN"] = spin

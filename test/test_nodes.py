@@ -47,7 +47,25 @@ from pipeline_servo.geometry import (
     R_to_quat,
     euler_to_R,
 )
-from pipeline_servo.nodes import common
+from pipeline_servo.nodes.messages import (
+    MessageError,
+    accel_stamped_msg,
+    borders_from_polygon,
+    camera_info_msg,
+    compressed_image_msg,
+    dvl_msg,
+    image_from_msg,
+    image_msg,
+    imu_from_msg,
+    imu_msg,
+    make_header,
+    ns_to_stamp,
+    polygon_from_borders,
+    stamp_to_ns,
+    twist_stamped_msg,
+)
+from pipeline_servo.nodes.qos import COMMAND_QOS, SENSOR_QOS, command_qos
+from pipeline_servo.nodes.runtime import MessagePump, take_waiting
 from pipeline_servo.sim.pipe_geometry import Pipeline, silhouette
 
 pytestmark = pytest.mark.ros
@@ -71,7 +89,7 @@ class Rig:
     """A node under test plus a probe node, spun together by one executor.
 
     With ``Rig.pumped`` set (see ``test_nodes_on_the_message_pump``) the node under test runs on
-    a :class:`common.MessagePump` instead, as in its process (``run_node``), and the probe on
+    a :class:`MessagePump` instead, as in its process (``run_node``), and the probe on
     the executor; the two are spun in turn.
     """
 
@@ -81,16 +99,16 @@ class Rig:
         self.node = node
         self.probe = Node("probe", context=ctx)
         self.ex = SingleThreadedExecutor(context=ctx)
-        self.pump: common.MessagePump | None = None
+        self.pump: MessagePump | None = None
         if self.pumped:
-            self.pump = common.MessagePump(node)
+            self.pump = MessagePump(node)
         else:
             self.ex.add_node(node)
         self.ex.add_node(self.probe)
         self._pubs: dict[str, Any] = {}
         self.got: dict[str, list[Any]] = {}
 
-    def pub(self, topic: str, msg: Any, qos: Any = common.COMMAND_QOS) -> None:
+    def pub(self, topic: str, msg: Any, qos: Any = COMMAND_QOS) -> None:
         if topic not in self._pubs:
             self._pubs[topic] = self.probe.create_publisher(type(msg), topic, qos)
             self.wait(lambda: self._pubs[topic].get_subscription_count() > 0)
@@ -99,7 +117,7 @@ class Rig:
             self.settle(0.05)
         self._pubs[topic].publish(msg)
 
-    def listen(self, topic: str, msg_type: Any, qos: Any = common.COMMAND_QOS) -> list[Any]:
+    def listen(self, topic: str, msg_type: Any, qos: Any = COMMAND_QOS) -> list[Any]:
         box: list[Any] = []
         self.got[topic] = box
         self.probe.create_subscription(msg_type, topic, box.append, qos)
@@ -145,38 +163,38 @@ def border_points(pipe: Pipeline, p_C, R, s_values=(-0.7, 1.3)) -> np.ndarray:
 
 
 def imu(stamp_ns: int, R: np.ndarray, Omega) -> Imu:
-    return common.imu_msg(stamp_ns, "base_link", R_to_quat(R), Omega)
+    return imu_msg(stamp_ns, "base_link", R_to_quat(R), Omega)
 
 
 def vec(v3) -> np.ndarray:
     return np.array([v3.x, v3.y, v3.z])
 
 
-# ------------------------------------------------------------------ common.py
+# ------------------------------------------------------------------ messages.py
 def test_polygon_roundtrip_and_validation():
     pts = border_points(Pipeline(), (0.0, 0.2, -1.0), euler_to_R(0.05, 0.0, 0.2))
-    msg = common.polygon_from_borders(common.make_header(7, "camera"), pts)
-    back = common.borders_from_polygon(msg)
+    msg = polygon_from_borders(make_header(7, "camera"), pts)
+    back = borders_from_polygon(msg)
     np.testing.assert_allclose(back, pts, atol=1e-6)  # Point32 is float32
-    empty = common.polygon_from_borders(common.make_header(7, "camera"), None)
-    assert common.borders_from_polygon(empty) is None
+    empty = polygon_from_borders(make_header(7, "camera"), None)
+    assert borders_from_polygon(empty) is None
     three = PolygonStamped()
     three.polygon.points = msg.polygon.points[:3]
-    with pytest.raises(common.MessageError, match="0 or 4"):
-        common.borders_from_polygon(three)
-    bad_z = common.polygon_from_borders(common.make_header(7, "c"), pts * 2.0)
-    with pytest.raises(common.MessageError, match="z = 1"):
-        common.borders_from_polygon(bad_z)
-    nan = common.polygon_from_borders(common.make_header(7, "c"), pts)
+    with pytest.raises(MessageError, match="0 or 4"):
+        borders_from_polygon(three)
+    bad_z = polygon_from_borders(make_header(7, "c"), pts * 2.0)
+    with pytest.raises(MessageError, match="z = 1"):
+        borders_from_polygon(bad_z)
+    nan = polygon_from_borders(make_header(7, "c"), pts)
     nan.polygon.points[1].x = float("nan")
-    with pytest.raises(common.MessageError, match="non-finite"):
-        common.borders_from_polygon(nan)
+    with pytest.raises(MessageError, match="non-finite"):
+        borders_from_polygon(nan)
 
 
 @pytest.mark.parametrize("eul", [(0.0, 0.0, 0.0), (0.3, -0.2, 1.0), (-1.0, 0.7, -2.5)])
 def test_imu_conversion_gives_R_and_gravity_in_body(eul):
     R = euler_to_R(*eul)
-    s = common.imu_from_msg(imu(123 * SEC + 5, R, (0.1, -0.2, 0.3)))
+    s = imu_from_msg(imu(123 * SEC + 5, R, (0.1, -0.2, 0.3)))
     np.testing.assert_allclose(s.R, R, atol=1e-12)
     np.testing.assert_allclose(s.g_b, R.T @ np.array([0.0, 0.0, 1.0]), atol=1e-12)
     np.testing.assert_allclose(s.Omega, [0.1, -0.2, 0.3])
@@ -186,19 +204,19 @@ def test_imu_conversion_gives_R_and_gravity_in_body(eul):
 def test_imu_without_orientation_is_refused():
     m = imu(0, np.eye(3), (0, 0, 0))
     m.orientation_covariance[0] = -1.0
-    with pytest.raises(common.MessageError, match="no orientation"):
-        common.imu_from_msg(m)
+    with pytest.raises(MessageError, match="no orientation"):
+        imu_from_msg(m)
     m = imu(0, np.eye(3), (0, 0, 0))
     m.orientation.w = 0.0
-    with pytest.raises(common.MessageError):
-        common.imu_from_msg(m)
+    with pytest.raises(MessageError):
+        imu_from_msg(m)
 
 
 def test_stamp_roundtrip():
     for ns in (0, 1, 999_999_999, 1_000_000_000, 1234 * SEC + 567):
-        assert common.stamp_to_ns(common.ns_to_stamp(ns)) == ns
-    with pytest.raises(common.MessageError):
-        common.ns_to_stamp(-1)
+        assert stamp_to_ns(ns_to_stamp(ns)) == ns
+    with pytest.raises(MessageError):
+        ns_to_stamp(-1)
 
 
 # ------------------------------------------------------------------ outer loop
@@ -231,8 +249,8 @@ def _send_pose_borders(rig: Rig, t0: int) -> tuple[PolygonStamped, np.ndarray, n
     IMU samples that follow."""
     p_C, eul = POSE
     R = euler_to_R(*eul)
-    msg = common.polygon_from_borders(common.make_header(t0, "camera"),
-                                      border_points(Pipeline(), p_C, R))
+    msg = polygon_from_borders(make_header(t0, "camera"),
+                               border_points(Pipeline(), p_C, R))
     rig.pub("/pipeline/borders", msg)
     rig.settle(0.05)
     return msg, R, POSE_OMEGA.copy()
@@ -243,20 +261,20 @@ def test_outer_loop_matches_pure_core_on_frame_and_between_frames(ctx):
     try:
         t0 = 10 * SEC
         msg, R, Omega = _send_pose_borders(rig, t0)
-        rig.pub("/imu/data", imu(t0, R, Omega), common.SENSOR_QOS)
+        rig.pub("/imu/data", imu(t0, R, Omega), SENSOR_QOS)
         vel = rig.got["/servo/velocity_ref"]
         rig.wait(lambda: len(vel) >= 1 and len(rig.got["/servo/accel_ref"]) >= 1
                  and len(rig.got["/servo/delta1"]) >= 1)
         # the same computation with the pure core, on the same (float32) border points
         params = OuterLoopParams()
-        f = features_from_borders(common.borders_from_polygon(msg), R_BO)
+        f = features_from_borders(borders_from_polygon(msg), R_BO)
         g_b = R.T @ np.array([0.0, 0.0, 1.0])
         ref = compute_reference(params, f.U, f.q, g_b, Omega, np.zeros(2))
-        assert common.stamp_to_ns(vel[0].header.stamp) == t0
+        assert stamp_to_ns(vel[0].header.stamp) == t0
         np.testing.assert_allclose(vec(vel[0].twist.linear), ref.V_r, atol=1e-9)
         np.testing.assert_allclose(vec(vel[0].twist.angular), ref.Omega_r, atol=1e-9)
         acc = rig.got["/servo/accel_ref"][0]
-        assert common.stamp_to_ns(acc.header.stamp) == t0
+        assert stamp_to_ns(acc.header.stamp) == t0
         np.testing.assert_allclose(vec(acc.accel.linear), ref.dV_r, atol=1e-9)
         np.testing.assert_allclose(vec(acc.accel.angular), ref.dOmega_r, atol=1e-9)
         np.testing.assert_allclose(vec(rig.got["/servo/U"][0].vector), f.U, atol=1e-12)
@@ -265,16 +283,16 @@ def test_outer_loop_matches_pure_core_on_frame_and_between_frames(ctx):
                                    delta1(f.q, f.U, params.q_star), atol=1e-12)
 
         # an IMU sample between ticks (100 Hz IMU, 50 Hz loop) publishes nothing
-        rig.pub("/imu/data", imu(t0 + 10_000_000, R, Omega), common.SENSOR_QOS)
+        rig.pub("/imu/data", imu(t0 + 10_000_000, R, Omega), SENSOR_QOS)
         # the next tick, no new image: gyro propagation and one Eq. (15) step
-        rig.pub("/imu/data", imu(t0 + 20_000_000, R, Omega), common.SENSOR_QOS)
+        rig.pub("/imu/data", imu(t0 + 20_000_000, R, Omega), SENSOR_QOS)
         rig.wait(lambda: len(vel) >= 2)
         rig.settle(0.05)
         assert len(vel) == 2
         U1, q1 = propagate_features(f.U, f.q, Omega, 0.02)
         d2 = step_delta2(params, np.zeros(2), ref.delta1, 0.02)
         ref1 = compute_reference(params, U1, q1, g_b, Omega, d2)
-        assert common.stamp_to_ns(vel[1].header.stamp) == t0 + 20_000_000
+        assert stamp_to_ns(vel[1].header.stamp) == t0 + 20_000_000
         np.testing.assert_allclose(vec(vel[1].twist.linear), ref1.V_r, atol=1e-9)
         np.testing.assert_allclose(vec(vel[1].twist.angular), ref1.Omega_r, atol=1e-9)
         np.testing.assert_allclose(vec(rig.got["/servo/accel_ref"][1].accel.linear), ref1.dV_r,
@@ -294,16 +312,16 @@ def test_outer_loop_feature_latency_uses_borders_from_stamp_plus_latency(ctx):
         msg, R, Omega = _send_pose_borders(rig, t0)
         vel = rig.got["/servo/velocity_ref"]
         for k in range(4):
-            rig.pub("/imu/data", imu(t0 + k * 20_000_000, R, Omega), common.SENSOR_QOS)
+            rig.pub("/imu/data", imu(t0 + k * 20_000_000, R, Omega), SENSOR_QOS)
             rig.wait(lambda k=k: len(vel) > k and len(rig.got["/servo/U"]) > k)
         for m in vel[:3]:
             assert vec(m.twist.linear).tolist() == [0.0, 0.0, 0.0]  # hold, V_r = 0
         params = OuterLoopParams()
-        f = features_from_borders(common.borders_from_polygon(msg), R_BO)
+        f = features_from_borders(borders_from_polygon(msg), R_BO)
         U, q = propagate_features(f.U, f.q, Omega, 0.06)
         ref = compute_reference(params, U, q, R.T @ np.array([0.0, 0.0, 1.0]), Omega,
                                 np.zeros(2))
-        assert common.stamp_to_ns(vel[3].header.stamp) == t0 + 60_000_000
+        assert stamp_to_ns(vel[3].header.stamp) == t0 + 60_000_000
         np.testing.assert_allclose(vec(vel[3].twist.linear), ref.V_r, atol=1e-9)
         np.testing.assert_allclose(vec(vel[3].twist.angular), ref.Omega_r, atol=1e-9)
         np.testing.assert_allclose(vec(rig.got["/servo/U"][3].vector), U, atol=1e-12)
@@ -326,12 +344,12 @@ def test_outer_loop_record_csv_holds_what_it_published(ctx, tmp_path):
         R = euler_to_R(*eul)
         Omega = np.array([0.02, -0.03, 0.05])
         t0 = 10 * SEC
-        rig.pub("/pipeline/borders", common.polygon_from_borders(
-            common.make_header(t0, "camera"), border_points(Pipeline(), p_C, R)))
+        rig.pub("/pipeline/borders", polygon_from_borders(
+            make_header(t0, "camera"), border_points(Pipeline(), p_C, R)))
         rig.settle(0.05)
         vel, d1 = rig.got["/servo/velocity_ref"], rig.got["/servo/delta1"]
         for k in range(3):
-            rig.pub("/imu/data", imu(t0 + k * 20_000_000, R, Omega), common.SENSOR_QOS)
+            rig.pub("/imu/data", imu(t0 + k * 20_000_000, R, Omega), SENSOR_QOS)
             rig.wait(lambda k=k: len(vel) > k and len(d1) > k)
         lines = path.read_text().splitlines()  # before shutdown: flushed per tick
         rig.close()
@@ -358,8 +376,8 @@ def _announce_image(rig: Rig, t0: int) -> tuple[tuple[float, float, float], np.n
     """Announce an image stamped ``t0`` (its ``camera_info``) seen from :data:`POSE`;
     (camera centre, R, t0) for the IMU samples and borders that follow."""
     p_C, eul = POSE
-    info = CameraInfo(header=common.make_header(t0, "camera"), width=640, height=480)
-    rig.pub("/camera/camera_info", info, common.SENSOR_QOS)
+    info = CameraInfo(header=make_header(t0, "camera"), width=640, height=480)
+    rig.pub("/camera/camera_info", info, SENSOR_QOS)
     rig.settle(0.05)
     return p_C, euler_to_R(*eul), t0
 
@@ -369,15 +387,15 @@ def test_outer_loop_waits_for_announced_borders(ctx):
     rig = _outer_rig(ctx, sync_with_camera=True, borders_wait_s=3.0)
     try:
         p_C, R, t0 = _announce_image(rig, 5 * SEC)
-        rig.pub("/imu/data", imu(t0, R, (0.0, 0.0, 0.0)), common.SENSOR_QOS)
+        rig.pub("/imu/data", imu(t0, R, (0.0, 0.0, 0.0)), SENSOR_QOS)
         rig.settle(0.3)
         vel = rig.got["/servo/velocity_ref"]
         assert vel == []  # held back: the image of t0 has no borders yet
-        msg = common.polygon_from_borders(common.make_header(t0, "camera"),
-                                          border_points(Pipeline(), p_C, R))
+        msg = polygon_from_borders(make_header(t0, "camera"),
+                                   border_points(Pipeline(), p_C, R))
         rig.pub("/pipeline/borders", msg)
         rig.wait(lambda: len(vel) >= 1)
-        assert common.stamp_to_ns(vel[0].header.stamp) == t0
+        assert stamp_to_ns(vel[0].header.stamp) == t0
         assert rig.node.last_output is not None and rig.node.last_output.detected
         assert rig.node.mode == "servoing"
     finally:
@@ -397,23 +415,23 @@ def test_outer_loop_later_ticks_wait_in_order_behind_announced_borders(ctx, max_
         outputs = []
         for k in range(3):
             rig.pub("/imu/data", imu(t0 + k * 20_000_000, R, (0.0, 0.0, 0.0)),
-                    common.SENSOR_QOS)
+                    SENSOR_QOS)
             rig.settle(0.1)
             if rig.node.last_output is not None and (
                     not outputs or outputs[-1] is not rig.node.last_output):
                 outputs.append(rig.node.last_output)
         if max_waiting == 1:
             # each newer tick served the waiting one without borders
-            assert [common.stamp_to_ns(v.header.stamp) for v in vel] == \
+            assert [stamp_to_ns(v.header.stamp) for v in vel] == \
                 [t0, t0 + 20_000_000]
             assert rig.node.counters["borders_wait_superseded"] == 2
         else:
             assert vel == []  # all three wait: the first for the image, the others behind it
             assert len(rig.node._pending) == 3
-        rig.pub("/pipeline/borders", common.polygon_from_borders(
-            common.make_header(t0, "camera"), border_points(Pipeline(), p_C, R)))
+        rig.pub("/pipeline/borders", polygon_from_borders(
+            make_header(t0, "camera"), border_points(Pipeline(), p_C, R)))
         rig.wait(lambda: len(vel) >= 3)
-        assert [common.stamp_to_ns(v.header.stamp) for v in vel] == \
+        assert [stamp_to_ns(v.header.stamp) for v in vel] == \
             [t0 + k * 20_000_000 for k in range(3)]
         assert len(rig.node._pending) == 0
         if max_waiting == 1:
@@ -434,12 +452,12 @@ def test_outer_loop_wait_timeout_serves_every_waiting_tick(ctx):
     try:
         _, R, t0 = _announce_image(rig, 5 * SEC)
         vel = rig.got["/servo/velocity_ref"]
-        rig.pub("/imu/data", imu(t0, R, (0.0, 0.0, 0.0)), common.SENSOR_QOS)
-        rig.pub("/imu/data", imu(t0 + 20_000_000, R, (0.0, 0.0, 0.0)), common.SENSOR_QOS)
+        rig.pub("/imu/data", imu(t0, R, (0.0, 0.0, 0.0)), SENSOR_QOS)
+        rig.pub("/imu/data", imu(t0 + 20_000_000, R, (0.0, 0.0, 0.0)), SENSOR_QOS)
         rig.wait(lambda: len(vel) >= 2)
-        assert [common.stamp_to_ns(v.header.stamp) for v in vel] == [t0, t0 + 20_000_000]
+        assert [stamp_to_ns(v.header.stamp) for v in vel] == [t0, t0 + 20_000_000]
         assert rig.node.counters["borders_wait_timeouts"] == 1
-        rig.pub("/imu/data", imu(t0 + 40_000_000, R, (0.0, 0.0, 0.0)), common.SENSOR_QOS)
+        rig.pub("/imu/data", imu(t0 + 40_000_000, R, (0.0, 0.0, 0.0)), SENSOR_QOS)
         rig.wait(lambda: len(vel) >= 3)  # at once: the image was given up
         assert rig.node.counters["borders_wait_timeouts"] == 1
     finally:
@@ -457,8 +475,8 @@ def test_outer_loop_takes_a_waiting_announcement_before_a_tick(ctx):
         p_C, eul = POSE
         R = euler_to_R(*eul)
         t0 = 7 * SEC
-        info = CameraInfo(header=common.make_header(t0, "camera"), width=640, height=480)
-        rig.pub("/camera/camera_info", info, common.SENSOR_QOS)  # not spun: stays queued
+        info = CameraInfo(header=make_header(t0, "camera"), width=640, height=480)
+        rig.pub("/camera/camera_info", info, SENSOR_QOS)  # not spun: stays queued
         ws = _rclpy.WaitSet(1, 0, 0, 0, 0, 0, ctx.handle)
         ws.add_subscription(rig.node._sub_info.handle)
         ws.wait(5 * SEC)
@@ -468,11 +486,11 @@ def test_outer_loop_takes_a_waiting_announcement_before_a_tick(ctx):
         rig.settle(0.2)
         vel = rig.got["/servo/velocity_ref"]
         assert vel == []
-        msg = common.polygon_from_borders(common.make_header(t0, "camera"),
-                                          border_points(Pipeline(), p_C, R))
+        msg = polygon_from_borders(make_header(t0, "camera"),
+                                   border_points(Pipeline(), p_C, R))
         rig.pub("/pipeline/borders", msg)
         rig.wait(lambda: len(vel) >= 1)
-        assert common.stamp_to_ns(vel[0].header.stamp) == t0
+        assert stamp_to_ns(vel[0].header.stamp) == t0
         assert rig.node.last_output is not None and rig.node.last_output.detected
     finally:
         rig.close()
@@ -489,15 +507,15 @@ def test_outer_loop_failsafe_on_empty_polygons_and_recovery(ctx):
         acc = rig.got["/servo/accel_ref"]
         t = 20 * SEC
         good = border_points(Pipeline(), p_C, R)
-        rig.pub("/pipeline/borders", common.polygon_from_borders(common.make_header(t, "c"),
-                                                                 good))
+        rig.pub("/pipeline/borders", polygon_from_borders(make_header(t, "c"),
+                                                          good))
         rig.settle(0.05)
         for k in range(10):  # 0.2 s of ticks with empty polygons after the first image
             if k > 0:
                 rig.pub("/pipeline/borders",
-                        common.polygon_from_borders(common.make_header(t, "c"), None))
+                        polygon_from_borders(make_header(t, "c"), None))
                 rig.settle(0.02)
-            rig.pub("/imu/data", imu(t, R, Omega), common.SENSOR_QOS)
+            rig.pub("/imu/data", imu(t, R, Omega), SENSOR_QOS)
             rig.wait(lambda k=k: len(vel) >= k + 1)
             t += 20_000_000
         assert rig.node.mode == "hold_no_borders"
@@ -516,15 +534,15 @@ def test_outer_loop_failsafe_on_empty_polygons_and_recovery(ctx):
         assert st.level == DiagnosticStatus.WARN and kv["mode"] == "hold_no_borders"
         assert int(kv["imu.count"]) == 10 and int(kv["count.entered_hold_no_borders"]) == 1
         # recovery with fresh borders: servoing again, δ̄2 restarted from 0
-        rig.pub("/pipeline/borders", common.polygon_from_borders(common.make_header(t, "c"),
-                                                                 good))
+        rig.pub("/pipeline/borders", polygon_from_borders(make_header(t, "c"),
+                                                          good))
         rig.settle(0.05)
         n = len(vel)
-        rig.pub("/imu/data", imu(t, R, Omega), common.SENSOR_QOS)
+        rig.pub("/imu/data", imu(t, R, Omega), SENSOR_QOS)
         rig.wait(lambda: len(vel) > n)
         assert rig.node.mode == "servoing"
-        f = features_from_borders(common.borders_from_polygon(
-            common.polygon_from_borders(common.make_header(t, "c"), good)), R_BO)
+        f = features_from_borders(borders_from_polygon(
+            polygon_from_borders(make_header(t, "c"), good)), R_BO)
         ref = compute_reference(OuterLoopParams(), f.U, f.q, g_b, Omega, np.zeros(2))
         np.testing.assert_allclose(vec(vel[-1].twist.linear), ref.V_r, atol=1e-9)
     finally:
@@ -535,7 +553,7 @@ def test_outer_loop_waits_in_hold_before_any_borders(ctx):
     rig = _outer_rig(ctx, sync_with_camera=False)
     try:
         R = euler_to_R(0.1, 0.0, 0.0)
-        rig.pub("/imu/data", imu(SEC, R, (0.0, 0.0, 0.0)), common.SENSOR_QOS)
+        rig.pub("/imu/data", imu(SEC, R, (0.0, 0.0, 0.0)), SENSOR_QOS)
         vel = rig.got["/servo/velocity_ref"]
         rig.wait(lambda: len(vel) >= 1)
         np.testing.assert_allclose(vec(vel[0].twist.linear), 0.0, atol=1e-15)
@@ -548,13 +566,13 @@ def test_outer_loop_waits_in_hold_before_any_borders(ctx):
 def test_outer_loop_ignores_invalid_polygons_with_a_counter(ctx):
     rig = _outer_rig(ctx, sync_with_camera=False)
     try:
-        bad = PolygonStamped(header=common.make_header(SEC, "c"))
-        bad.polygon.points = common.polygon_from_borders(
-            common.make_header(SEC, "c"), border_points(Pipeline(), *POSE[:1],
-                                                        euler_to_R(*POSE[1]))).polygon.points[:3]
+        bad = PolygonStamped(header=make_header(SEC, "c"))
+        bad.polygon.points = polygon_from_borders(
+            make_header(SEC, "c"), border_points(Pipeline(), *POSE[:1],
+                                                 euler_to_R(*POSE[1]))).polygon.points[:3]
         rig.pub("/pipeline/borders", bad)
         rig.wait(lambda: rig.node.counters["invalid_borders"] == 1)
-        rig.pub("/imu/data", imu(SEC, np.eye(3), (0.0, 0.0, 0.0)), common.SENSOR_QOS)
+        rig.pub("/imu/data", imu(SEC, np.eye(3), (0.0, 0.0, 0.0)), SENSOR_QOS)
         vel = rig.got["/servo/velocity_ref"]
         rig.wait(lambda: len(vel) >= 1)
         assert rig.node.mode == "waiting_for_borders"
@@ -592,10 +610,10 @@ def test_outer_loop_runtime_gain_change_is_used(ctx):
         res = rig.node.set_parameters([Parameter("k_u", value=2.0), Parameter("v_r", value=0.3)])
         assert all(r.successful for r in res)
         msg, R, _ = _send_pose_borders(rig, SEC)
-        rig.pub("/imu/data", imu(SEC, R, (0.0, 0.0, 0.0)), common.SENSOR_QOS)
+        rig.pub("/imu/data", imu(SEC, R, (0.0, 0.0, 0.0)), SENSOR_QOS)
         vel = rig.got["/servo/velocity_ref"]
         rig.wait(lambda: len(vel) >= 1)
-        f = features_from_borders(common.borders_from_polygon(msg), R_BO)
+        f = features_from_borders(borders_from_polygon(msg), R_BO)
         ref = compute_reference(OuterLoopParams(k_u=2.0, v_r=0.3), f.U, f.q,
                                 R.T @ np.array([0.0, 0.0, 1.0]), np.zeros(3), np.zeros(2))
         np.testing.assert_allclose(vec(vel[0].twist.angular), ref.Omega_r, atol=1e-9)
@@ -662,11 +680,11 @@ def test_late_outer_loop_gets_earlier_borders_only_when_transient_local(ctx, dur
     ex = SingleThreadedExecutor(context=ctx)
     ex.add_node(probe)
     pub = probe.create_publisher(PolygonStamped, "/pipeline/borders",
-                                 common.command_qos(durability))
+                                 command_qos(durability))
     p_C, eul = POSE
     t0 = 3 * SEC
-    pub.publish(common.polygon_from_borders(common.make_header(t0, "camera"),
-                                            border_points(Pipeline(), p_C, euler_to_R(*eul))))
+    pub.publish(polygon_from_borders(make_header(t0, "camera"),
+                                     border_points(Pipeline(), p_C, euler_to_R(*eul))))
     node = _outer(ctx, command_durability=durability, sync_with_camera=False,
                   imu_timeout_s=60.0)
     ex.add_node(node)
@@ -708,12 +726,12 @@ def _pure_inner(**overrides):
 
 
 def dvl(stamp_ns: int, V) -> TwistWithCovarianceStamped:
-    return common.dvl_msg(stamp_ns, "base_link", V)
+    return dvl_msg(stamp_ns, "base_link", V)
 
 
 def send_ref(rig: Rig, stamp_ns: int, V_r, W_r, dV_r, dW_r, accel_first=False) -> None:
-    vel = common.twist_stamped_msg(stamp_ns, "base_link", V_r, W_r)
-    acc = common.accel_stamped_msg(stamp_ns, "base_link", dV_r, dW_r)
+    vel = twist_stamped_msg(stamp_ns, "base_link", V_r, W_r)
+    acc = accel_stamped_msg(stamp_ns, "base_link", dV_r, dW_r)
     for topic, m in ((("/servo/accel_ref", acc), ("/servo/velocity_ref", vel)) if accel_first
                      else (("/servo/velocity_ref", vel), ("/servo/accel_ref", acc))):
         rig.pub(topic, m)
@@ -740,14 +758,14 @@ def test_inner_loop_matches_pure_core_with_integrals(ctx):
                             dV_r=0.1 * rng.standard_normal(3),
                             dOmega_r=0.1 * rng.standard_normal(3))
             if k == 0:
-                rig.pub("/dvl/twist", dvl(t, V), common.SENSOR_QOS)
-            rig.pub("/imu/data", imu(t, R, W), common.SENSOR_QOS)
+                rig.pub("/dvl/twist", dvl(t, V), SENSOR_QOS)
+            rig.pub("/imu/data", imu(t, R, W), SENSOR_QOS)
             rig.settle(0.03)
             send_ref(rig, t, ref.V_r, ref.Omega_r, ref.dV_r, ref.dOmega_r, accel_first=k == 1)
             rig.wait(lambda k=k: len(out) >= k + 1)
             w, state = ctrl.step(ref, V, W, R.T @ np.array([0.0, 0.0, 1.0]),
                                  0.0 if k == 0 else 0.02, state)
-            assert common.stamp_to_ns(out[k].header.stamp) == t
+            assert stamp_to_ns(out[k].header.stamp) == t
             np.testing.assert_allclose(vec(out[k].wrench.force), w.F_c, rtol=1e-12, atol=1e-9)
             np.testing.assert_allclose(vec(out[k].wrench.torque)[1:], w.Gamma_c[1:],
                                        rtol=1e-12, atol=1e-9)
@@ -781,31 +799,31 @@ def test_inner_loop_trigger_imu_uses_the_previous_ticks_reference(ctx):
         refs = [Reference(V_r=np.array([0.5, 0.01 * k, 0.0]), Omega_r=np.array([0.0, 0.0, 0.02]),
                           dV_r=np.array([0.01, 0.0, 0.0]), dOmega_r=np.zeros(3))
                 for k in range(2)]
-        rig.pub("/dvl/twist", dvl(t0, V), common.SENSOR_QOS)
+        rig.pub("/dvl/twist", dvl(t0, V), SENSOR_QOS)
         rig.settle(0.03)
-        rig.pub("/imu/data", imu(t0, R, W), common.SENSOR_QOS)  # first tick: no reference
+        rig.pub("/imu/data", imu(t0, R, W), SENSOR_QOS)  # first tick: no reference
         rig.wait(lambda: len(out) >= 1)
         hold, _ = ctrl.step(Reference.zero(), V, W, g_b, 0.0, InnerLoopState())
-        assert common.stamp_to_ns(out[0].header.stamp) == t0
+        assert stamp_to_ns(out[0].header.stamp) == t0
         np.testing.assert_allclose(vec(out[0].wrench.force), hold.F_c, rtol=1e-12, atol=1e-9)
         send_ref(rig, t0, *(refs[0].V_r, refs[0].Omega_r, refs[0].dV_r, refs[0].dOmega_r))
         rig.settle(0.03)
         assert len(out) == 1  # a reference alone computes nothing
-        rig.pub("/imu/data", imu(t0 + 10_000_000, R, W), common.SENSOR_QOS)  # between ticks
-        rig.pub("/imu/data", imu(t0 + 20_000_000, R, W), common.SENSOR_QOS)
+        rig.pub("/imu/data", imu(t0 + 10_000_000, R, W), SENSOR_QOS)  # between ticks
+        rig.pub("/imu/data", imu(t0 + 20_000_000, R, W), SENSOR_QOS)
         rig.wait(lambda: len(out) >= 2)
         w1, state = ctrl.step(refs[0], V, W, g_b, 0.0, InnerLoopState())
-        assert common.stamp_to_ns(out[1].header.stamp) == t0 + 20_000_000
+        assert stamp_to_ns(out[1].header.stamp) == t0 + 20_000_000
         np.testing.assert_allclose(vec(out[1].wrench.force), w1.F_c, rtol=1e-12, atol=1e-9)
         # the next tick comes before the references of t0 + 20 ms: it waits for them
-        rig.pub("/imu/data", imu(t0 + 40_000_000, R, W), common.SENSOR_QOS)
+        rig.pub("/imu/data", imu(t0 + 40_000_000, R, W), SENSOR_QOS)
         rig.settle(0.2)
         assert len(out) == 2
         send_ref(rig, t0 + 20_000_000,
                  *(refs[1].V_r, refs[1].Omega_r, refs[1].dV_r, refs[1].dOmega_r))
         rig.wait(lambda: len(out) >= 3)
         w2, state = ctrl.step(refs[1], V, W, g_b, 0.02, state)
-        assert common.stamp_to_ns(out[2].header.stamp) == t0 + 40_000_000
+        assert stamp_to_ns(out[2].header.stamp) == t0 + 40_000_000
         np.testing.assert_allclose(vec(out[2].wrench.force), w2.F_c, rtol=1e-12, atol=1e-9)
         np.testing.assert_allclose(vec(out[2].wrench.torque)[1:], w2.Gamma_c[1:], rtol=1e-12,
                                    atol=1e-9)
@@ -830,17 +848,17 @@ def test_inner_loop_trigger_imu_late_reference_times_out_to_the_newest(ctx):
         V, R, W = np.array([0.2, 0.0, 0.0]), np.eye(3), np.zeros(3)
         ref = Reference(V_r=np.array([0.4, 0.0, 0.0]), Omega_r=np.zeros(3), dV_r=np.zeros(3),
                         dOmega_r=np.zeros(3))
-        rig.pub("/dvl/twist", dvl(t0, V), common.SENSOR_QOS)
+        rig.pub("/dvl/twist", dvl(t0, V), SENSOR_QOS)
         send_ref(rig, t0 - 40_000_000, ref.V_r, ref.Omega_r, ref.dV_r, ref.dOmega_r)
         rig.settle(0.03)
-        rig.pub("/imu/data", imu(t0 - 20_000_000, R, W), common.SENSOR_QOS)  # first tick
+        rig.pub("/imu/data", imu(t0 - 20_000_000, R, W), SENSOR_QOS)  # first tick
         rig.wait(lambda: len(out) >= 1)
-        rig.pub("/imu/data", imu(t0, R, W), common.SENSOR_QOS)  # needs t0 - 20 ms: never sent
+        rig.pub("/imu/data", imu(t0, R, W), SENSOR_QOS)  # needs t0 - 20 ms: never sent
         rig.settle(0.05)
         assert len(out) == 1
         rig.wait(lambda: len(out) >= 2, timeout=3.0)
         w, _ = ctrl.step(ref, V, W, np.array([0.0, 0.0, 1.0]), 0.0, InnerLoopState())
-        assert common.stamp_to_ns(out[1].header.stamp) == t0
+        assert stamp_to_ns(out[1].header.stamp) == t0
         np.testing.assert_allclose(vec(out[1].wrench.force), w.F_c, rtol=1e-12, atol=1e-9)
         assert rig.node.counters["reference_match_timeouts"] == 1
     finally:
@@ -856,8 +874,8 @@ def test_inner_loop_reference_waits_for_its_imu_sample(ctx):
         t = 40 * SEC
         V = np.array([0.3, 0.0, 0.0])
         R_old, R_new = euler_to_R(0.0, 0.0, 0.0), euler_to_R(0.2, -0.1, 0.4)
-        rig.pub("/dvl/twist", dvl(t, V), common.SENSOR_QOS)
-        rig.pub("/imu/data", imu(t - 10_000_000, R_old, (0.0, 0.0, 0.0)), common.SENSOR_QOS)
+        rig.pub("/dvl/twist", dvl(t, V), SENSOR_QOS)
+        rig.pub("/imu/data", imu(t - 10_000_000, R_old, (0.0, 0.0, 0.0)), SENSOR_QOS)
         rig.settle(0.03)
         ref = Reference(V_r=np.array([0.5, 0.0, 0.0]), Omega_r=np.zeros(3),
                         dV_r=np.zeros(3), dOmega_r=np.zeros(3))
@@ -865,7 +883,7 @@ def test_inner_loop_reference_waits_for_its_imu_sample(ctx):
         rig.settle(0.2)
         out = rig.got["/control/wrench"]
         assert out == []  # its IMU sample (stamp t) is not in yet
-        rig.pub("/imu/data", imu(t, R_new, (0.01, 0.0, 0.0)), common.SENSOR_QOS)
+        rig.pub("/imu/data", imu(t, R_new, (0.01, 0.0, 0.0)), SENSOR_QOS)
         rig.wait(lambda: len(out) >= 1)
         w, _ = _pure_inner().step(ref, V, np.array([0.01, 0.0, 0.0]),
                                   R_new.T @ np.array([0.0, 0.0, 1.0]), 0.0, InnerLoopState())
@@ -884,7 +902,7 @@ def test_inner_loop_without_dvl_holds(ctx):
         t = 50 * SEC
         R = euler_to_R(0.05, 0.1, 0.0)
         W = np.array([0.02, -0.01, 0.03])
-        rig.pub("/imu/data", imu(t, R, W), common.SENSOR_QOS)
+        rig.pub("/imu/data", imu(t, R, W), SENSOR_QOS)
         rig.settle(0.03)
         send_ref(rig, t, (1.0, 0.0, 0.0), (0.0, 0.0, 0.1), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
         out = rig.got["/control/wrench"]
@@ -917,10 +935,10 @@ def test_inner_loop_takes_a_waiting_dvl_sample_before_computing(ctx):
         R = euler_to_R(0.02, -0.03, 0.5)
         W = np.array([0.01, 0.02, -0.01])
         V_old, V_new = np.array([0.1, 0.0, 0.0]), np.array([0.35, -0.04, 0.02])
-        rig.pub("/dvl/twist", dvl(t - 200_000_000, V_old), common.SENSOR_QOS)
-        rig.pub("/imu/data", imu(t, R, W), common.SENSOR_QOS)
+        rig.pub("/dvl/twist", dvl(t - 200_000_000, V_old), SENSOR_QOS)
+        rig.pub("/imu/data", imu(t, R, W), SENSOR_QOS)
         rig.wait(lambda: rig.node._dvl is not None and len(rig.node._imu) == 1)
-        rig.pub("/dvl/twist", dvl(t, V_new), common.SENSOR_QOS)  # not spun: stays queued
+        rig.pub("/dvl/twist", dvl(t, V_new), SENSOR_QOS)  # not spun: stays queued
         ws = _rclpy.WaitSet(1, 0, 0, 0, 0, 0, ctx.handle)
         ws.add_subscription(rig.node._dvl_sub.handle)
         ws.wait(5 * SEC)
@@ -928,8 +946,8 @@ def test_inner_loop_takes_a_waiting_dvl_sample_before_computing(ctx):
         assert rig.node._dvl[0] == t - 200_000_000
         ref = Reference(V_r=np.array([0.5, 0.0, 0.0]), Omega_r=np.array([0.0, 0.0, 0.05]),
                         dV_r=np.zeros(3), dOmega_r=np.zeros(3))
-        rig.node._on_vel(common.twist_stamped_msg(t, "base_link", ref.V_r, ref.Omega_r))
-        rig.node._on_acc(common.accel_stamped_msg(t, "base_link", ref.dV_r, ref.dOmega_r))
+        rig.node._on_vel(twist_stamped_msg(t, "base_link", ref.V_r, ref.Omega_r))
+        rig.node._on_acc(accel_stamped_msg(t, "base_link", ref.dV_r, ref.dOmega_r))
         out = rig.got["/control/wrench"]
         rig.wait(lambda: len(out) >= 1)
         assert rig.node._dvl[0] == t
@@ -949,8 +967,8 @@ def test_inner_loop_watchdog_holds_without_references(ctx):
         R = euler_to_R(0.0, 0.05, 0.0)
         W = np.array([0.0, 0.01, 0.0])
         V = np.array([0.2, 0.0, 0.0])
-        rig.pub("/dvl/twist", dvl(SEC, V), common.SENSOR_QOS)
-        rig.pub("/imu/data", imu(SEC, R, W), common.SENSOR_QOS)
+        rig.pub("/dvl/twist", dvl(SEC, V), SENSOR_QOS)
+        rig.pub("/imu/data", imu(SEC, R, W), SENSOR_QOS)
         out = rig.got["/control/wrench"]
         rig.wait(lambda: rig.node.mode == "hold_no_reference")
         n = len(out)
@@ -968,8 +986,8 @@ def test_inner_loop_saturates_and_drops_roll(ctx):
     try:
         t = 60 * SEC
         R = euler_to_R(0.3, 0.2, 0.0)
-        rig.pub("/dvl/twist", dvl(t, (0.0, 0.0, 0.0)), common.SENSOR_QOS)
-        rig.pub("/imu/data", imu(t, R, (0.2, 0.1, 0.3)), common.SENSOR_QOS)
+        rig.pub("/dvl/twist", dvl(t, (0.0, 0.0, 0.0)), SENSOR_QOS)
+        rig.pub("/imu/data", imu(t, R, (0.2, 0.1, 0.3)), SENSOR_QOS)
         rig.settle(0.03)
         send_ref(rig, t, (1.0, 0.5, 0.5), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
         out = rig.got["/control/wrench"]
@@ -1043,14 +1061,14 @@ def test_controller_nodes_per_message_cost(ctx, capsys):
     try:
         p_C, eul = POSE
         R = euler_to_R(*eul)
-        borders = common.polygon_from_borders(common.make_header(0, "c"),
-                                              border_points(Pipeline(), p_C, R))
+        borders = polygon_from_borders(make_header(0, "c"),
+                                       border_points(Pipeline(), p_C, R))
         n = 250
         t_outer = []
         for k in range(n):
             t = k * 20_000_000
             if k % 7 == 0:
-                borders.header = common.make_header(t, "c")
+                borders.header = make_header(t, "c")
                 outer._on_borders(borders)
             m = imu(t, R, (0.01, 0.0, 0.02))
             t0 = time.perf_counter_ns()
@@ -1062,8 +1080,8 @@ def test_controller_nodes_per_message_cost(ctx, capsys):
         for k in range(n):
             t = k * 20_000_000
             inner._on_imu(imu(t, R, (0.01, 0.0, 0.02)))
-            vel = common.twist_stamped_msg(t, "base_link", (0.5, 0.0, 0.0), (0.0, 0.0, 0.1))
-            acc = common.accel_stamped_msg(t, "base_link", (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+            vel = twist_stamped_msg(t, "base_link", (0.5, 0.0, 0.0), (0.0, 0.0, 0.1))
+            acc = accel_stamped_msg(t, "base_link", (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
             if k % 25 == 0:
                 inner._on_dvl(dvl(t, (0.5, 0.0, 0.0)))
             t0 = time.perf_counter_ns()
@@ -1098,18 +1116,18 @@ def test_outer_loop_rives_borrelly_matches_pure_core(ctx):
         W = np.array([0.01, -0.02, 0.03])
         g_b = R.T @ np.array([0.0, 0.0, 1.0])
         t0 = 3 * SEC
-        msg = common.polygon_from_borders(common.make_header(t0, "c"),
-                                          border_points(Pipeline(), p_C, R))
+        msg = polygon_from_borders(make_header(t0, "c"),
+                                   border_points(Pipeline(), p_C, R))
         rig.pub("/pipeline/borders", msg)
         rig.settle(0.05)
         vel = rig.got["/servo/velocity_ref"]
         acc = rig.got["/servo/accel_ref"]
         for k in range(2):
-            rig.pub("/imu/data", imu(t0 + k * 20_000_000, R, W), common.SENSOR_QOS)
+            rig.pub("/imu/data", imu(t0 + k * 20_000_000, R, W), SENSOR_QOS)
             rig.wait(lambda k=k: len(vel) > k and len(acc) > k)
         params = RivesBorrellyParams()
         desired = desired_lines(params, R_BO)
-        f = features_from_borders(common.borders_from_polygon(msg), R_BO)
+        f = features_from_borders(borders_from_polygon(msg), R_BO)
         ref0, st = rives_borrelly_step(params, f, g_b, W, 0.02, RivesBorrellyState(),
                                        desired=desired)
         Rm = so3_exp(-0.02 * W)
@@ -1137,9 +1155,9 @@ def _detector_rig(ctx, **overrides) -> Rig:
 
 def _camera_info(camera, stamp_ns: int) -> CameraInfo:
     info = camera.to_camera_info_dict()
-    return common.camera_info_msg(common.make_header(stamp_ns, "camera"), info["width"],
-                                  info["height"], info["k"], info["d"],
-                                  info["distortion_model"])
+    return camera_info_msg(make_header(stamp_ns, "camera"), info["width"],
+                           info["height"], info["k"], info["d"],
+                           info["distortion_model"])
 
 
 DETECTOR_POSES = [((0.0, -0.1, -1.0), 0.2), ((0.0, -0.1, -1.0), 0.0), ((0.0, 3.0, -1.2), 0.1)]
@@ -1165,17 +1183,17 @@ def test_line_detector_matches_pure_detector_on_rendered_image(ctx, p_B, yaw):
     rig = _detector_rig(ctx)
     try:
         t = 2 * SEC + 142_000_000
-        rig.pub("/camera/camera_info", _camera_info(renderer.camera, t), common.SENSOR_QOS)
+        rig.pub("/camera/camera_info", _camera_info(renderer.camera, t), SENSOR_QOS)
         rig.wait(lambda: rig.node._camera is not None)
-        header = common.make_header(t, "camera_optical")
-        rig.pub("/camera/image_raw", common.image_msg(res.image, header, "bgr8"),
-                common.SENSOR_QOS)
+        header = make_header(t, "camera_optical")
+        rig.pub("/camera/image_raw", image_msg(res.image, header, "bgr8"),
+                SENSOR_QOS)
         out = rig.got["/pipeline/borders"]
         rig.wait(lambda: len(out) >= 1, timeout=10.0)
         assert out[0].header.frame_id == "camera_optical"
-        assert common.stamp_to_ns(out[0].header.stamp) == t
+        assert stamp_to_ns(out[0].header.stamp) == t
         det = LineDetector(DetectorParams(), renderer.camera).detect(res.image)
-        got = common.borders_from_polygon(out[0])
+        got = borders_from_polygon(out[0])
         if det.borders is None:
             assert got is None
         else:
@@ -1191,14 +1209,14 @@ def test_line_detector_detects_the_rendered_pipe(ctx):
     renderer, res = _render(*DETECTOR_POSES[0])
     rig = _detector_rig(ctx)
     try:
-        rig.pub("/camera/camera_info", _camera_info(renderer.camera, SEC), common.SENSOR_QOS)
+        rig.pub("/camera/camera_info", _camera_info(renderer.camera, SEC), SENSOR_QOS)
         rig.wait(lambda: rig.node._camera is not None)
         rig.pub("/camera/image_raw",
-                common.image_msg(res.image, common.make_header(SEC, "camera"), "bgr8"),
-                common.SENSOR_QOS)
+                image_msg(res.image, make_header(SEC, "camera"), "bgr8"),
+                SENSOR_QOS)
         out = rig.got["/pipeline/borders"]
         rig.wait(lambda: len(out) >= 1, timeout=10.0)
-        got = common.borders_from_polygon(out[0])
+        got = borders_from_polygon(out[0])
         assert got is not None
         # each detected border lies on the true border line (normalized coordinates)
         lines = res.truth.lines_norm
@@ -1218,22 +1236,22 @@ def test_line_detector_compressed_input_and_debug_image(ctx):
     rig = _detector_rig(ctx, use_compressed=True, publish_debug_image=True)
     try:
         dbg = rig.listen("/pipeline/debug_image", Image, 2)
-        rig.pub("/camera/camera_info", _camera_info(renderer.camera, SEC), common.SENSOR_QOS)
+        rig.pub("/camera/camera_info", _camera_info(renderer.camera, SEC), SENSOR_QOS)
         rig.wait(lambda: rig.node._camera is not None and
                  rig.node._pub_debug.get_subscription_count() > 0)
-        cmsg = common.compressed_image_msg(res.image, common.make_header(SEC, "camera"),
-                                           "jpeg", 90)
-        rig.pub("/camera/image_raw/compressed", cmsg, common.SENSOR_QOS)
+        cmsg = compressed_image_msg(res.image, make_header(SEC, "camera"),
+                                    "jpeg", 90)
+        rig.pub("/camera/image_raw/compressed", cmsg, SENSOR_QOS)
         out = rig.got["/pipeline/borders"]
         rig.wait(lambda: len(out) >= 1 and len(dbg) >= 1, timeout=10.0)
         decoded = decode_compressed(cmsg.format, bytes(cmsg.data))
         det = LineDetector(DetectorParams(), renderer.camera).detect(decoded)
-        got = common.borders_from_polygon(out[0])
+        got = borders_from_polygon(out[0])
         assert (got is None) == (det.borders is None)
         if got is not None:
             np.testing.assert_allclose(got, det.borders, atol=1e-6)
         assert dbg[0].header.stamp == cmsg.header.stamp
-        np.testing.assert_array_equal(common.image_from_msg(dbg[0]),
+        np.testing.assert_array_equal(image_from_msg(dbg[0]),
                                       draw_debug(decoded, det, renderer.camera))
     finally:
         rig.close()
@@ -1244,29 +1262,29 @@ def test_line_detector_answers_bad_input_with_empty_polygons(ctx):
     rig = _detector_rig(ctx)
     try:
         out = rig.got["/pipeline/borders"]
-        good = common.image_msg(res.image, common.make_header(SEC, "camera"), "bgr8")
+        good = image_msg(res.image, make_header(SEC, "camera"), "bgr8")
         # 1. an image before any camera_info
-        rig.pub("/camera/image_raw", good, common.SENSOR_QOS)
+        rig.pub("/camera/image_raw", good, SENSOR_QOS)
         rig.wait(lambda: len(out) >= 1)
-        rig.pub("/camera/camera_info", _camera_info(renderer.camera, SEC), common.SENSOR_QOS)
+        rig.pub("/camera/camera_info", _camera_info(renderer.camera, SEC), SENSOR_QOS)
         rig.wait(lambda: rig.node._camera is not None)
         # 2. a buffer shorter than height*step
-        bad = common.image_msg(res.image, common.make_header(2 * SEC, "camera"), "bgr8")
+        bad = image_msg(res.image, make_header(2 * SEC, "camera"), "bgr8")
         bad.data = bad.data[:-10]
-        rig.pub("/camera/image_raw", bad, common.SENSOR_QOS)
+        rig.pub("/camera/image_raw", bad, SENSOR_QOS)
         # 3. an unknown encoding
-        enc = common.image_msg(res.image, common.make_header(3 * SEC, "camera"), "bgr8")
+        enc = image_msg(res.image, make_header(3 * SEC, "camera"), "bgr8")
         enc.encoding = "yuv422"
-        rig.pub("/camera/image_raw", enc, common.SENSOR_QOS)
+        rig.pub("/camera/image_raw", enc, SENSOR_QOS)
         # 4. an image of another size than camera_info's
-        small = common.image_msg(res.image[:240, :320].copy(),
-                                 common.make_header(4 * SEC, "camera"), "bgr8")
-        rig.pub("/camera/image_raw", small, common.SENSOR_QOS)
+        small = image_msg(res.image[:240, :320].copy(),
+                          make_header(4 * SEC, "camera"), "bgr8")
+        rig.pub("/camera/image_raw", small, SENSOR_QOS)
         # 5. a black image
-        black = common.image_msg(np.zeros_like(res.image), common.make_header(5 * SEC, "c"))
-        rig.pub("/camera/image_raw", black, common.SENSOR_QOS)
+        black = image_msg(np.zeros_like(res.image), make_header(5 * SEC, "c"))
+        rig.pub("/camera/image_raw", black, SENSOR_QOS)
         rig.wait(lambda: len(out) >= 5, timeout=10.0)
-        assert [common.stamp_to_ns(m.header.stamp) for m in out] == [SEC * k for k in range(1, 6)]
+        assert [stamp_to_ns(m.header.stamp) for m in out] == [SEC * k for k in range(1, 6)]
         assert all(len(m.polygon.points) == 0 for m in out)
         c = rig.node.counters
         assert c["images_without_camera_info"] == 1
@@ -1276,8 +1294,8 @@ def test_line_detector_answers_bad_input_with_empty_polygons(ctx):
         assert c["empty_replies"] == 5
         # and the node still works
         rig.pub("/camera/image_raw",
-                common.image_msg(res.image, common.make_header(6 * SEC, "camera"), "bgr8"),
-                common.SENSOR_QOS)
+                image_msg(res.image, make_header(6 * SEC, "camera"), "bgr8"),
+                SENSOR_QOS)
         rig.wait(lambda: len(out) >= 6, timeout=10.0)
         assert len(out[5].polygon.points) == 4
     finally:
@@ -1305,17 +1323,17 @@ def test_outer_loop_borders_wait_times_out(ctx):
     rig = _outer_rig(ctx, sync_with_camera=True, borders_wait_s=0.1)
     try:
         t0 = 7 * SEC
-        info = CameraInfo(header=common.make_header(t0, "camera"), width=640, height=480)
-        rig.pub("/camera/camera_info", info, common.SENSOR_QOS)
+        info = CameraInfo(header=make_header(t0, "camera"), width=640, height=480)
+        rig.pub("/camera/camera_info", info, SENSOR_QOS)
         rig.settle(0.05)
-        rig.pub("/imu/data", imu(t0, np.eye(3), (0.0, 0.0, 0.0)), common.SENSOR_QOS)
+        rig.pub("/imu/data", imu(t0, np.eye(3), (0.0, 0.0, 0.0)), SENSOR_QOS)
         vel = rig.got["/servo/velocity_ref"]
         rig.wait(lambda: len(vel) >= 1)
-        assert common.stamp_to_ns(vel[0].header.stamp) == t0
+        assert stamp_to_ns(vel[0].header.stamp) == t0
         assert rig.node.counters["borders_wait_timeouts"] == 1
         # the next tick does not wait again for the same image
         rig.pub("/imu/data", imu(t0 + 20_000_000, np.eye(3), (0.0, 0.0, 0.0)),
-                common.SENSOR_QOS)
+                SENSOR_QOS)
         rig.wait(lambda: len(vel) >= 2)
         assert rig.node.counters["borders_wait_timeouts"] == 1
     finally:
@@ -1331,8 +1349,8 @@ def test_inner_loop_imu_wait_times_out_and_uses_the_newest_sample(ctx):
         t = 70 * SEC
         R = euler_to_R(0.1, 0.0, 0.0)
         V = np.array([0.1, 0.0, 0.0])
-        rig.pub("/dvl/twist", dvl(t, V), common.SENSOR_QOS)
-        rig.pub("/imu/data", imu(t - 10_000_000, R, (0.0, 0.0, 0.0)), common.SENSOR_QOS)
+        rig.pub("/dvl/twist", dvl(t, V), SENSOR_QOS)
+        rig.pub("/imu/data", imu(t - 10_000_000, R, (0.0, 0.0, 0.0)), SENSOR_QOS)
         rig.settle(0.03)
         ref = Reference(V_r=np.array([0.2, 0.0, 0.0]), Omega_r=np.zeros(3), dV_r=np.zeros(3),
                         dOmega_r=np.zeros(3))
@@ -1344,7 +1362,7 @@ def test_inner_loop_imu_wait_times_out_and_uses_the_newest_sample(ctx):
         w, _ = _pure_inner().step(ref, V, np.zeros(3), R.T @ np.array([0.0, 0.0, 1.0]), 0.0,
                                   InnerLoopState())
         np.testing.assert_allclose(vec(out[0].wrench.force), w.F_c, rtol=1e-12, atol=1e-9)
-        assert common.stamp_to_ns(out[0].header.stamp) == t
+        assert stamp_to_ns(out[0].header.stamp) == t
     finally:
         rig.close()
 
@@ -1355,9 +1373,9 @@ def test_nodes_recover_from_a_clock_reset(ctx):
     try:
         vel = rig.got["/servo/velocity_ref"]
         for t in (100 * SEC, 100 * SEC + 20_000_000, SEC, SEC + 20_000_000):
-            rig.pub("/imu/data", imu(t, np.eye(3), (0.0, 0.0, 0.0)), common.SENSOR_QOS)
+            rig.pub("/imu/data", imu(t, np.eye(3), (0.0, 0.0, 0.0)), SENSOR_QOS)
         rig.wait(lambda: len(vel) >= 4)
-        assert [common.stamp_to_ns(m.header.stamp) for m in vel] == \
+        assert [stamp_to_ns(m.header.stamp) for m in vel] == \
             [100 * SEC, 100 * SEC + 20_000_000, SEC, SEC + 20_000_000]
         assert rig.node.counters["time_jumps_back"] == 1
     finally:
@@ -1367,11 +1385,11 @@ def test_nodes_recover_from_a_clock_reset(ctx):
         out = rig.got["/control/wrench"]
 
         def stamps():
-            return [common.stamp_to_ns(m.header.stamp) for m in out]
+            return [stamp_to_ns(m.header.stamp) for m in out]
 
         for t in (100 * SEC, SEC):
-            rig.pub("/dvl/twist", dvl(t, (0.0, 0.0, 0.0)), common.SENSOR_QOS)
-            rig.pub("/imu/data", imu(t, np.eye(3), (0.0, 0.0, 0.0)), common.SENSOR_QOS)
+            rig.pub("/dvl/twist", dvl(t, (0.0, 0.0, 0.0)), SENSOR_QOS)
+            rig.pub("/imu/data", imu(t, np.eye(3), (0.0, 0.0, 0.0)), SENSOR_QOS)
             rig.settle(0.03)
             send_ref(rig, t, (0.1, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
             rig.wait(lambda t=t: t in stamps())
@@ -1388,11 +1406,11 @@ def test_line_detector_publishes_diagnostics(ctx):
     rig = _detector_rig(ctx)
     try:
         diag = rig.listen("/diagnostics", DiagnosticArray, 10)
-        rig.pub("/camera/camera_info", _camera_info(renderer.camera, SEC), common.SENSOR_QOS)
+        rig.pub("/camera/camera_info", _camera_info(renderer.camera, SEC), SENSOR_QOS)
         rig.wait(lambda: rig.node._camera is not None)
         rig.pub("/camera/image_raw",
-                common.image_msg(res.image, common.make_header(SEC, "camera"), "bgr8"),
-                common.SENSOR_QOS)
+                image_msg(res.image, make_header(SEC, "camera"), "bgr8"),
+                SENSOR_QOS)
         rig.wait(lambda: len(rig.got["/pipeline/borders"]) >= 1, timeout=10.0)
         n = len(diag)
         rig.wait(lambda: len(diag) > n, timeout=3.0)  # 1 Hz
@@ -1415,16 +1433,16 @@ def test_watchdog_follows_sim_time(ctx):
     rig = _inner_rig(ctx, use_sim_time=True, ref_timeout_s=0.05)
     try:
         out = rig.got["/control/wrench"]
-        rig.pub("/imu/data", imu(SEC, np.eye(3), (0.0, 0.0, 0.0)), common.SENSOR_QOS)
+        rig.pub("/imu/data", imu(SEC, np.eye(3), (0.0, 0.0, 0.0)), SENSOR_QOS)
         rig.settle(0.3)
         assert out == []  # sim time is still 0: no watchdog
         for k in range(30):  # sim time 10.00 .. 10.29 s, IMU alive
             t = 10 * SEC + k * 10_000_000
-            rig.pub("/clock", Clock(clock=common.ns_to_stamp(t)), common.COMMAND_QOS)
-            rig.pub("/imu/data", imu(t, np.eye(3), (0.0, 0.0, 0.0)), common.SENSOR_QOS)
+            rig.pub("/clock", Clock(clock=ns_to_stamp(t)), COMMAND_QOS)
+            rig.pub("/imu/data", imu(t, np.eye(3), (0.0, 0.0, 0.0)), SENSOR_QOS)
             rig.settle(0.01)
         rig.wait(lambda: len(out) >= 1)
-        stamps = [common.stamp_to_ns(m.header.stamp) for m in out]
+        stamps = [stamp_to_ns(m.header.stamp) for m in out]
         assert all(10 * SEC <= s <= 10 * SEC + 300_000_000 for s in stamps)
         assert rig.node.mode == "hold_no_reference"
     finally:
@@ -1461,11 +1479,11 @@ def test_message_pump_takes_every_pending_message_in_one_pass(ctx, monkeypatch):
     assert pump is not None
     try:
         R = np.eye(3)
-        rig.pub("/imu/data", imu(SEC, R, (0.0, 0.0, 0.0)), common.SENSOR_QOS)
+        rig.pub("/imu/data", imu(SEC, R, (0.0, 0.0, 0.0)), SENSOR_QOS)
         rig.wait(lambda: len(rig.node._imu) > 0)
         for k in range(1, 6):  # the publisher exists: rig.pub publishes without spinning
             rig.pub("/imu/data", imu(SEC + k * 10_000_000, R, (0.0, 0.0, 0.0)),
-                    common.SENSOR_QOS)
+                    SENSOR_QOS)
         time.sleep(0.3)  # delivered, not taken yet
         before = pump.wakeups
         n = pump.pump(1.0)
@@ -1482,7 +1500,7 @@ def test_message_pump_serves_the_parameter_services(ctx):
     from rcl_interfaces.srv import GetParameters, SetParameters
 
     node = _outer(ctx, imu_timeout_s=60.0)
-    pump = common.MessagePump(node)
+    pump = MessagePump(node)
     client_node = Node("param_client", context=ctx)
     ex = SingleThreadedExecutor(context=ctx)
     ex.add_node(client_node)
@@ -1526,12 +1544,12 @@ def test_message_pump_wake_on_waits_for_the_listed_subscriptions_only(ctx):
     node = Node("pumped", context=ctx)
     a: list[Any] = []
     b: list[Any] = []
-    sub_a = node.create_subscription(TwistStamped, "/a", a.append, common.COMMAND_QOS)
-    node.create_subscription(TwistStamped, "/b", b.append, common.COMMAND_QOS)
-    pump = common.MessagePump(node, timers=False, services=False)
+    sub_a = node.create_subscription(TwistStamped, "/a", a.append, COMMAND_QOS)
+    node.create_subscription(TwistStamped, "/b", b.append, COMMAND_QOS)
+    pump = MessagePump(node, timers=False, services=False)
     probe = Node("probe", context=ctx)
-    pub_a = probe.create_publisher(TwistStamped, "/a", common.COMMAND_QOS)
-    pub_b = probe.create_publisher(TwistStamped, "/b", common.COMMAND_QOS)
+    pub_a = probe.create_publisher(TwistStamped, "/a", COMMAND_QOS)
+    pub_b = probe.create_publisher(TwistStamped, "/b", COMMAND_QOS)
     try:
         end = time.monotonic() + 5.0
         while pub_a.get_subscription_count() < 1 or pub_b.get_subscription_count() < 1:
@@ -1564,11 +1582,11 @@ def test_message_pump_quiet_subscriptions_do_not_wake_it(ctx):
     it wakes the pump again."""
     node = Node("pumped", context=ctx)
     b: list[Any] = []
-    sub_b = node.create_subscription(TwistStamped, "/b", b.append, common.COMMAND_QOS)
+    sub_b = node.create_subscription(TwistStamped, "/b", b.append, COMMAND_QOS)
     node.quiet_subscriptions = {sub_b}
-    pump = common.MessagePump(node, timers=False, services=False)
+    pump = MessagePump(node, timers=False, services=False)
     probe = Node("probe", context=ctx)
-    pub_b = probe.create_publisher(TwistStamped, "/b", common.COMMAND_QOS)
+    pub_b = probe.create_publisher(TwistStamped, "/b", COMMAND_QOS)
     try:
         end = time.monotonic() + 5.0
         while pub_b.get_subscription_count() < 1:
@@ -1580,7 +1598,7 @@ def test_message_pump_quiet_subscriptions_do_not_wake_it(ctx):
         t0 = time.monotonic()
         assert pump.pump(0.3) == 0
         assert time.monotonic() - t0 >= 0.25 and b == []  # no wake-up, not taken
-        assert common.take_waiting(sub_b) == 1 and len(b) == 1
+        assert take_waiting(sub_b) == 1 and len(b) == 1
         node.quiet_subscriptions = set()
         pub_b.publish(TwistStamped())
         end = time.monotonic() + 5.0
@@ -1608,10 +1626,10 @@ def test_inner_loop_trigger_imu_references_are_quiet_until_a_tick_waits(ctx, mon
         out = rig.got["/control/wrench"]
         t0 = 70 * SEC
         R, W = np.eye(3), np.zeros(3)
-        rig.pub("/dvl/twist", dvl(t0, np.zeros(3)), common.SENSOR_QOS)
-        rig.pub("/imu/data", imu(t0, R, W), common.SENSOR_QOS)
+        rig.pub("/dvl/twist", dvl(t0, np.zeros(3)), SENSOR_QOS)
+        rig.pub("/imu/data", imu(t0, R, W), SENSOR_QOS)
         rig.wait(lambda: len(out) >= 1)
-        rig.pub("/imu/data", imu(t0 + 20_000_000, R, W), common.SENSOR_QOS)  # waits for t0's
+        rig.pub("/imu/data", imu(t0 + 20_000_000, R, W), SENSOR_QOS)  # waits for t0's
         rig.wait(lambda: node._tick_pending is not None)
         assert node.quiet_subscriptions == set()
         send_ref(rig, t0, np.array([0.3, 0.0, 0.0]), np.zeros(3), np.zeros(3), np.zeros(3))

@@ -548,8 +548,9 @@ def test_line_detector_under_bag_play_answers_like_replay_bag(ros_ctx, tmp_path,
     from rclpy.parameter import Parameter
     from sensor_msgs.msg import CameraInfo, CompressedImage, Image
 
-    from pipeline_servo.nodes.common import SENSOR_QOS, borders_from_polygon, stamp_to_ns
     from pipeline_servo.nodes.line_detector import LineDetectorNode
+    from pipeline_servo.nodes.messages import borders_from_polygon, stamp_to_ns
+    from pipeline_servo.nodes.qos import SENSOR_QOS
 
     n_frames = 8
     summary = replay_bag.replay(SAMPLE_BAGS / bag, tmp_path / "out", progress_stream=io.StringIO())

@@ -63,7 +63,7 @@ def _probe_node(ros_env, name: str):
     import rclpy
     from geometry_msgs.msg import PolygonStamped, TwistStamped, WrenchStamped
 
-    from pipeline_servo.nodes.common import COMMAND_QOS
+    from pipeline_servo.nodes.qos import COMMAND_QOS
 
     ctx = rclpy.Context()
     rclpy.init(context=ctx, domain_id=int(ros_env["ROS_DOMAIN_ID"]))
@@ -83,7 +83,7 @@ def _run_lockstep_probe(ros_env, tmp_path, node, ctx, on_image, on_imu, *params)
     from rclpy.executors import SingleThreadedExecutor
     from sensor_msgs.msg import Image, Imu
 
-    from pipeline_servo.nodes.common import RELIABLE_SENSOR_QOS
+    from pipeline_servo.nodes.qos import RELIABLE_SENSOR_QOS
 
     node.create_subscription(Image, "/camera/image_raw", on_image, RELIABLE_SENSOR_QOS)
     node.create_subscription(Imu, "/imu/data", on_imu, RELIABLE_SENSOR_QOS)
@@ -105,7 +105,7 @@ def test_simulator_registers_publishes_and_exits_on_sigint(ros_env, tmp_path, mo
     from rosgraph_msgs.msg import Clock
     from sensor_msgs.msg import CameraInfo, Image, Imu
 
-    from pipeline_servo.nodes.common import RELIABLE_SENSOR_QOS
+    from pipeline_servo.nodes.qos import RELIABLE_SENSOR_QOS
 
     proc = _start(ros_env, tmp_path)
     ctx = rclpy.Context()
@@ -191,7 +191,7 @@ def test_lockstep_waits_for_each_answer_and_records_the_wrench(ros_env, tmp_path
         monkeypatch.setenv(k, ros_env[k])
     from geometry_msgs.msg import PolygonStamped, WrenchStamped
 
-    from pipeline_servo.nodes.common import stamp_to_ns
+    from pipeline_servo.nodes.messages import stamp_to_ns
     from pipeline_servo.tools.run_summary import read_run_csv
 
     ctx, node, pub_b, pub_w, _ = _probe_node(ros_env, "lockstep_probe")
@@ -264,7 +264,8 @@ def test_lockstep_records_the_outer_loop_topics_of_each_tick(ros_env, tmp_path, 
         WrenchStamped,
     )
 
-    from pipeline_servo.nodes.common import COMMAND_QOS, stamp_to_ns
+    from pipeline_servo.nodes.messages import stamp_to_ns
+    from pipeline_servo.nodes.qos import COMMAND_QOS
     from pipeline_servo.tools.run_summary import read_run_csv
 
     ctx, node, pub_b, pub_w, pub_v = _probe_node(ros_env, "lockstep_probe")
@@ -328,7 +329,7 @@ def test_lockstep_camera_latency_waits_for_borders_only_after_it(ros_env, tmp_pa
         monkeypatch.setenv(k, ros_env[k])
     from geometry_msgs.msg import PolygonStamped, WrenchStamped
 
-    from pipeline_servo.nodes.common import stamp_to_ns
+    from pipeline_servo.nodes.messages import stamp_to_ns
 
     latency = 50_000_000
     ctx, node, pub_b, pub_w, _ = _probe_node(ros_env, "latency_probe")
@@ -374,7 +375,7 @@ def test_render_process_gives_the_same_images_and_record(ros_env, tmp_path, monk
 
     from geometry_msgs.msg import PolygonStamped, WrenchStamped
 
-    from pipeline_servo.nodes.common import stamp_to_ns
+    from pipeline_servo.nodes.messages import stamp_to_ns
 
     runs = []
     for render_process in ("false", "true"):

@@ -23,7 +23,7 @@ messages of the control loop are covered, with these fields:
 
 Unpacking accepts plain little-endian CDR (what every ROS 2 Jazzy middleware sends by default);
 any other encapsulation (big endian, XCDR2) raises :class:`CdrError`, and the node helpers of
-``nodes.common`` then fall back to ``rclpy.serialization.deserialize_message``.
+``nodes.messages`` then fall back to ``rclpy.serialization.deserialize_message``.
 """
 
 from __future__ import annotations
@@ -120,7 +120,7 @@ def imu_cdr(
     orientation_var: float = 0.0,
     gyro_var: float = 0.0,
 ) -> bytes:
-    """``sensor_msgs/Imu`` as ``nodes.common.imu_msg`` builds it without linear acceleration.
+    """``sensor_msgs/Imu`` as ``nodes.messages.imu_msg`` builds it without linear acceleration.
 
     Orientation ``(x, y, z, w)``, diagonal covariances ``orientation_var`` and ``gyro_var``,
     ``linear_acceleration`` zero with covariance[0] = −1 ("not provided", REP 145).

@@ -67,27 +67,20 @@ from pipeline_servo.control.inner_loop import InnerLoop, InnerLoopGains, InnerLo
 from pipeline_servo.control.outer_loop import Reference
 from pipeline_servo.model import ModelError, VehicleModel
 from pipeline_servo.nodes.cdr import vectors_cdr
-from pipeline_servo.nodes.common import (
-    COMMAND_DURABILITY_SPEC,
-    Counters,
-    Diagnostics,
+from pipeline_servo.nodes.diagnostics import Counters, Diagnostics, Lazy
+from pipeline_servo.nodes.messages import (
     ImuSample,
-    Lazy,
     MessageError,
-    ParamSpec,
-    TickGrid,
     accel_from_msg,
-    command_qos,
-    declare_parameters,
     dvl_from_msg,
     header_stamp_ns,
     imu_from_msg,
-    monotonic_ns,
-    run_node,
-    sensor_qos,
-    take_waiting,
     twist_from_msg,
 )
+from pipeline_servo.nodes.params import COMMAND_DURABILITY_SPEC, ParamSpec, declare_parameters
+from pipeline_servo.nodes.qos import command_qos, sensor_qos
+from pipeline_servo.nodes.runtime import run_node, take_waiting
+from pipeline_servo.nodes.timing import TickGrid, monotonic_ns
 
 NODE_NAME = "inner_loop"
 

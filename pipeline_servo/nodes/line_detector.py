@@ -36,26 +36,25 @@ from geometry_msgs.msg import PolygonStamped
 from rclpy.node import Node
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image
 
-from pipeline_servo.nodes.common import (
-    COMMAND_DURABILITY_SPEC,
-    OPENCV_THREADS_SPEC,
+from pipeline_servo.nodes.diagnostics import Counters, Diagnostics
+from pipeline_servo.nodes.messages import (
     CameraInfoFields,
-    Counters,
-    Diagnostics,
     MessageError,
-    ParamSpec,
     camera_info_fields,
-    command_qos,
-    declare_parameters,
     image_from_compressed_msg,
     image_from_msg,
     image_msg,
-    monotonic_ns,
     polygon_from_borders,
-    run_node,
-    sensor_qos,
-    set_opencv_threads,
 )
+from pipeline_servo.nodes.params import (
+    COMMAND_DURABILITY_SPEC,
+    OPENCV_THREADS_SPEC,
+    ParamSpec,
+    declare_parameters,
+)
+from pipeline_servo.nodes.qos import command_qos, sensor_qos
+from pipeline_servo.nodes.runtime import run_node, set_opencv_threads
+from pipeline_servo.nodes.timing import monotonic_ns
 from pipeline_servo.vision.camera import CameraModel, CameraModelError
 from pipeline_servo.vision.detector import (
     DetectorInputError,

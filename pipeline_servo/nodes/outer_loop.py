@@ -90,25 +90,19 @@ from pipeline_servo.control.outer_loop import (
 )
 from pipeline_servo.geometry import E1, E2, R_BODY_FROM_OPTICAL_DOWN, Vec3, so3_exp
 from pipeline_servo.nodes.cdr import vectors_cdr
-from pipeline_servo.nodes.common import (
-    COMMAND_DURABILITY_SPEC,
+from pipeline_servo.nodes.diagnostics import Counters, Diagnostics, Lazy
+from pipeline_servo.nodes.messages import (
     BorderArray,
-    Counters,
-    Diagnostics,
     ImuSample,
-    Lazy,
     MessageError,
-    ParamSpec,
-    TickGrid,
     borders_from_polygon,
-    command_qos,
-    declare_parameters,
     imu_from_msg,
-    run_node,
-    sensor_qos,
     stamp_to_ns,
-    take_waiting,
 )
+from pipeline_servo.nodes.params import COMMAND_DURABILITY_SPEC, ParamSpec, declare_parameters
+from pipeline_servo.nodes.qos import command_qos, sensor_qos
+from pipeline_servo.nodes.runtime import run_node, take_waiting
+from pipeline_servo.nodes.timing import TickGrid
 from pipeline_servo.tools.run_summary import ServoRecordWriter
 
 NODE_NAME = "outer_loop"

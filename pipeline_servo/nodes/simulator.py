@@ -97,26 +97,24 @@ from pipeline_servo.geometry import (
 )
 from pipeline_servo.model import ModelError, VehicleModel
 from pipeline_servo.nodes.cdr import clock_cdr, image_cdr, imu_cdr
-from pipeline_servo.nodes.common import (
-    COMMAND_QOS,
-    OPENCV_THREADS_SPEC,
-    Counters,
-    Diagnostics,
+from pipeline_servo.nodes.diagnostics import Counters, Diagnostics
+from pipeline_servo.nodes.messages import (
     MessageError,
-    MessagePump,
-    ParamSpec,
     camera_info_msg,
     compressed_image_msg,
-    declare_parameters,
     dvl_msg,
-    init_without_signal_handlers,
     make_header,
-    sensor_qos,
-    set_opencv_threads,
     stamp_to_ns,
     stamped_vectors,
-    teardown_guard,
     wrench_from_msg,
+)
+from pipeline_servo.nodes.params import OPENCV_THREADS_SPEC, ParamSpec, declare_parameters
+from pipeline_servo.nodes.qos import COMMAND_QOS, sensor_qos
+from pipeline_servo.nodes.runtime import (
+    MessagePump,
+    init_without_signal_handlers,
+    set_opencv_threads,
+    teardown_guard,
 )
 from pipeline_servo.sim import dynamics, thrusters
 from pipeline_servo.sim.pipe_geometry import Pipeline, desired_distance, lateral_and_height_errors

@@ -65,7 +65,7 @@ class RunRecordError(ValueError):
 # ------------------------------------------------------------------------------- processes
 OUTPUTS_CLOSED = "outputs closed, shutting down"
 """What a node logs (stderr) once its outputs are complete (records closed and flushed), just
-before rclpy and the middleware are torn down (``nodes.common.run_node``, the simulator's
+before rclpy and the middleware are torn down (``nodes.runtime.run_node``, the simulator's
 ``main``)."""
 
 TEARDOWN_SIGNALS = (6, 11)
