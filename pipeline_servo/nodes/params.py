@@ -11,7 +11,7 @@ Only rclpy API present in ROS 2 Jazzy (rclpy 7.x) is used.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Iterable, Mapping
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from typing import Any
 
@@ -178,7 +178,3 @@ def _plain(v: Any) -> Any:
         return [float(x) for x in v]
     return v
 
-
-def params_subset(values: Mapping[str, Any], names: Iterable[str]) -> dict[str, Any]:
-    """``{n: values[n]}`` for the given names (e.g. the model's keys for ``from_params``)."""
-    return {n: values[n] for n in names}

@@ -58,8 +58,8 @@ class RenderedFrame:
 def _child_main(conn: Any, camera: Any, scene: Any, pipe: Any, kwargs: dict[str, Any]) -> None:
     """Entry point of the child: build the renderer, then answer requests until ``None``/EOF."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    # a parent that takes its signals on a thread (nodes.runtime.STOP_SIGNALS) passes its
-    # blocked mask on: SIGTERM must still end this process
+    # a child inherits the signal mask of the thread that spawned it: whatever a parent
+    # blocks, SIGTERM must still end this process
     signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT, signal.SIGTERM})
     try:
         from pipeline_servo.vision.render import Renderer
