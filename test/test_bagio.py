@@ -389,6 +389,11 @@ def test_polygon_round_trip():
         bagio.POLYGON_STAMPED_TYPE,
     )
     assert bagio.borders_from_polygon(empty) is None
+    three = bagio.TYPESTORE.types["geometry_msgs/msg/PolygonStamped"](
+        header=hdr, polygon=bagio.TYPESTORE.types["geometry_msgs/msg/Polygon"](
+            points=back.polygon.points[:3]))
+    with pytest.raises(ValueError, match="0 or 4 points"):  # the contract's checks, as live
+        bagio.borders_from_polygon(three)
 
 
 @pytest.mark.parametrize("encoding", ["bgr8", "mono8"])

@@ -7,6 +7,7 @@ import pytest
 
 from pipeline_servo.control.features import (
     FeatureError,
+    border_points_from_xyz,
     delta1,
     features_from_borders,
     propagate_features,
@@ -160,6 +161,33 @@ def _with(idx, value):
 def test_degenerate_input_raises(points, match):
     with pytest.raises(FeatureError, match=match):
         features_from_borders(points)
+
+
+def test_border_points_from_contract_polygon_points():
+    xyz = GOOD.reshape(4, 3).copy()
+    xyz[:, 2] = 1.0 + 5e-4  # within the float32 tolerance: returned as exactly 1
+    before = xyz.copy()
+    out = border_points_from_xyz(xyz)
+    assert out.shape == (2, 2, 3)
+    np.testing.assert_array_equal(out[..., :2], before.reshape(2, 2, 3)[..., :2])
+    assert (out[..., 2] == 1.0).all()
+    np.testing.assert_array_equal(xyz, before)  # the argument is not modified
+    assert border_points_from_xyz([]) is None  # no pipeline in the image
+
+
+@pytest.mark.parametrize(
+    ("xyz", "match"),
+    [
+        (GOOD.reshape(4, 3)[:3], "0 or 4 points, got 3"),
+        (np.vstack([GOOD.reshape(4, 3)] * 2), "0 or 4 points, got 8"),
+        (GOOD.reshape(4, 3)[:, :2], "shape"),
+        (_with((1, 0, 2), 1.01).reshape(4, 3), "z = 1"),
+        (_with((0, 1, 0), np.nan).reshape(4, 3), "non-finite"),
+    ],
+)
+def test_border_points_outside_the_contract_raise(xyz, match):
+    with pytest.raises(FeatureError, match=match):
+        border_points_from_xyz(xyz)
 
 
 def test_bad_parameters_raise():

@@ -50,6 +50,34 @@ class FeatureError(ValueError):
     """Border points from which no image feature can be computed (degenerate or invalid)."""
 
 
+DEFAULT_BORDERS_Z_TOL = 1e-3
+"""Tolerance on ``z = 1`` of the contract's border points (they travel as float32)."""
+
+
+def border_points_from_xyz(xyz: ArrayLike, z_tol: float = DEFAULT_BORDERS_Z_TOL
+                           ) -> BorderPoints | None:
+    """The contract's ``/pipeline/borders`` polygon points → (2, 2, 3) border points, or ``None``.
+
+    The contract allows exactly 0 points (no pipeline in the image) or 4 (border 1: points 0,
+    1; border 2: points 2, 3), finite, with ``z = 1`` within ``z_tol``; ``z`` is returned as
+    exactly 1. Anything else raises :class:`FeatureError`. ``xyz``: the points as an (n, 3)
+    sequence (an empty sequence for no pipeline); it is not modified.
+    """
+    a = np.array(xyz, dtype=float)
+    if a.size == 0:
+        return None
+    if a.ndim != 2 or a.shape[1] != 3:
+        raise FeatureError(f"borders polygon points must be (n, 3), got shape {a.shape}")
+    if len(a) != 4:
+        raise FeatureError(f"borders polygon must have 0 or 4 points, got {len(a)}")
+    if not np.isfinite(a).all():
+        raise FeatureError("borders polygon has non-finite coordinates")
+    if np.max(np.abs(a[:, 2] - 1.0)) > z_tol:
+        raise FeatureError(f"borders polygon points must have z = 1, got z = {a[:, 2]}")
+    a[:, 2] = 1.0
+    return a.reshape(2, 2, 3)
+
+
 @dataclass(frozen=True)
 class ImageFeatures:
     """Features of one image, all expressed in the camera frame C (∥ body FRD).

@@ -38,11 +38,14 @@ from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image, Imu
 from std_msgs.msg import Header
 
+from pipeline_servo.control.features import (
+    DEFAULT_BORDERS_Z_TOL,
+    BorderPoints,
+    FeatureError,
+    border_points_from_xyz,
+)
 from pipeline_servo.geometry import GeometryError, Mat3, Vec3, quat_to_R
 from pipeline_servo.nodes import cdr
-
-BorderArray = NDArray[np.float64]
-"""Shape (2, 2, 3): ``[border i][point j] = y_i^j`` (normalized optical, z = 1)."""
 
 
 class MessageError(ValueError):
@@ -211,25 +214,18 @@ def dvl_msg(stamp_ns: int, frame_id: str, V: ArrayLike, var: float = 0.0) -> (
 
 
 # ======================================================================== borders
-def borders_from_polygon(msg: PolygonStamped, z_tol: float = 1e-3) -> BorderArray | None:
+def borders_from_polygon(msg: PolygonStamped, z_tol: float = DEFAULT_BORDERS_Z_TOL
+                         ) -> BorderPoints | None:
     """``/pipeline/borders`` → (2, 2, 3) border points, or ``None`` for an empty polygon.
 
-    The contract allows exactly 0 points (no pipeline) or 4 points (border 1: points 0, 1;
-    border 2: points 2, 3), finite, with ``z = 1`` (within ``z_tol``; the points are float32).
-    Anything else raises :class:`MessageError`.
+    The contract's checks are :func:`~pipeline_servo.control.features.border_points_from_xyz`'s
+    (0 or 4 finite points with ``z = 1`` within ``z_tol``); anything else raises
+    :class:`MessageError`.
     """
-    pts = msg.polygon.points
-    if len(pts) == 0:
-        return None
-    if len(pts) != 4:
-        raise MessageError(f"borders polygon must have 0 or 4 points, got {len(pts)}")
-    a = np.array([[p.x, p.y, p.z] for p in pts], dtype=float)
-    if not np.isfinite(a).all():
-        raise MessageError("borders polygon has non-finite coordinates")
-    if np.max(np.abs(a[:, 2] - 1.0)) > z_tol:
-        raise MessageError(f"borders polygon points must have z = 1, got z = {a[:, 2]}")
-    a[:, 2] = 1.0
-    return a.reshape(2, 2, 3)
+    try:
+        return border_points_from_xyz([(p.x, p.y, p.z) for p in msg.polygon.points], z_tol)
+    except FeatureError as e:
+        raise MessageError(str(e)) from None
 
 
 def polygon_from_borders(header: Header, borders: ArrayLike | None) -> PolygonStamped:

@@ -78,6 +78,7 @@ from rclpy.node import Node
 from sensor_msgs.msg import CameraInfo, Imu
 
 from pipeline_servo.control.features import (
+    BorderPoints,
     FeatureError,
     features_from_borders,
     propagate_features,
@@ -92,7 +93,6 @@ from pipeline_servo.geometry import E1, E2, R_BODY_FROM_OPTICAL_DOWN, Vec3, so3_
 from pipeline_servo.nodes.cdr import vectors_cdr
 from pipeline_servo.nodes.diagnostics import Counters, Diagnostics, Lazy
 from pipeline_servo.nodes.messages import (
-    BorderArray,
     ImuSample,
     MessageError,
     borders_from_polygon,
@@ -302,7 +302,7 @@ class OuterLoopNode(Node):
         self._h: np.ndarray | None = None  # (2, 3) border normals (Rives–Borrelly)
         self._rb_state: Any = None
         self._feat_stamp_ns: int | None = None  # stamp up to which (U, q) are propagated
-        self._borders: deque[tuple[int, BorderArray | None]] = deque(maxlen=32)
+        self._borders: deque[tuple[int, BorderPoints | None]] = deque(maxlen=32)
         self._last_valid_ns: int | None = None
         self._delta2 = np.zeros(2)
         self._delta1_prev = np.zeros(3)
@@ -478,7 +478,7 @@ class OuterLoopNode(Node):
         level = DiagnosticStatus.OK if mode == MODE_SERVO else DiagnosticStatus.WARN
         self.diag.status(level, mode)
 
-    def _take_new_borders(self, t_ns: int) -> tuple[int, BorderArray | None] | None:
+    def _take_new_borders(self, t_ns: int) -> tuple[int, BorderPoints | None] | None:
         """Newest unused borders message stamped ``≤ t − feature_latency`` (else ``None``)."""
         newest = None
         t_use = t_ns - self._latency_ns

@@ -33,6 +33,8 @@ from rosbags.interfaces import Connection
 from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
 
+from pipeline_servo.control.features import BorderPoints, border_points_from_xyz
+
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
 """Typestore with the ROS 2 Jazzy message definitions (used for every message written)."""
 
@@ -45,9 +47,6 @@ IMAGE_TYPES = (IMAGE_TYPE, COMPRESSED_IMAGE_TYPE)
 STORAGE_SUFFIXES = {".db3": "sqlite3", ".mcap": "mcap"}
 ROSBAG2_VERSION = 9
 """rosbag2 metadata version written (the one of Jazzy's rosbag2)."""
-
-BorderArray = NDArray[np.float64]
-"""Shape (2, 2, 3): ``[border i][point j] = (x, y, 1)`` normalized optical coordinates."""
 
 
 class BagError(RuntimeError):
@@ -606,7 +605,7 @@ def _as_bytes(data: Any) -> bytes | memoryview:
     return bytes(data)
 
 
-def polygon_stamped(header: Any, borders: BorderArray | None) -> Any:
+def polygon_stamped(header: Any, borders: BorderPoints | None) -> Any:
     """geometry_msgs/PolygonStamped of the contract: 4 points (border 1, border 2) or empty."""
     types = TYPESTORE.types
     point = types["geometry_msgs/msg/Point32"]
@@ -619,14 +618,14 @@ def polygon_stamped(header: Any, borders: BorderArray | None) -> Any:
     )
 
 
-def borders_from_polygon(msg: Any) -> BorderArray | None:
-    """The (2, 2, 3) borders of a PolygonStamped of the contract; None for an empty polygon."""
-    pts = msg.polygon.points
-    if len(pts) == 0:
-        return None
-    if len(pts) != 4:
-        raise ValueError(f"a borders polygon has 4 points, got {len(pts)}")
-    return np.array([[p.x, p.y, p.z] for p in pts], dtype=float).reshape(2, 2, 3)
+def borders_from_polygon(msg: Any) -> BorderPoints | None:
+    """The (2, 2, 3) borders of a PolygonStamped of the contract; None for an empty polygon.
+
+    The contract's checks are those of
+    :func:`~pipeline_servo.control.features.border_points_from_xyz`, whose
+    :class:`~pipeline_servo.control.features.FeatureError` (a ``ValueError``) a bad polygon raises.
+    """
+    return border_points_from_xyz([(p.x, p.y, p.z) for p in msg.polygon.points])
 
 
 def image_msg(header: Any, image: NDArray[np.uint8]) -> Any:
