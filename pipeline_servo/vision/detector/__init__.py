@@ -1,0 +1,155 @@
+r"""Pipeline border detector: Canny + Hough, pairing, sub-pixel refinement, tracking (Sec. 5.2).
+
+The paper extracts the two borders of the pipeline with the Hough transform (Fig. 9). This package
+keeps Canny + ``cv2.HoughLines`` at its heart and adds what makes it reliable:
+
+1. **Input checks**: structure (type, dtype, shape, zero size, size ≠ the camera's →
+   :class:`DetectorInputError`) and content (black, saturated, constant, pure noise →
+   :class:`UnusableImageError`, a subclass; ``reason`` says which; the tracker is reset). Pure
+   noise is recognised by ``var(pyrDown(I)) / var(I) < min_structure_ratio`` (white noise ≈ 0.08,
+   natural images ≈ 1).
+2. **Edges**: grey image, ``pyramid_levels`` ``cv2.pyrDown`` steps (the pyramid's Gaussian is the
+   blur), local-contrast normalisation ``I / boxFilter(I)`` (borders in dark image parts count as
+   much), Sobel, Canny with thresholds from the gradient distribution (``canny_auto``) or fixed.
+3. **Hough**: ``cv2.HoughLinesWithAccumulator`` per gradient-orientation bin (an edge pixel only
+   votes for line angles near its gradient direction: texture stops piling up spurious lines, and
+   each pixel casts fewer votes), greedy non-maximum suppression.
+4. **Screening** of all candidates at once (vectorised, one ``cv2.remap``), then **sub-pixel
+   refinement** of the best ``max_refined`` on the full-resolution image: ``n_stations`` intensity
+   profiles across the line (each point the mean of 5 samples along it), the gradient maximum on
+   each (either sign: textured floors flip a border's polarity locally) with a parabolic fit, and
+   Tukey-weighted total-least-squares refits in *undistorted* coordinates. On images narrower
+   than ``pixel_scale_width`` the two borders of a detection are then **polished**
+   (``polish_borders``, :func:`~.polish.polish`): measured again on profiles sampled
+   (bicubic) at the pixel spacing of a ``pixel_scale_width`` image, with the search window and
+   inlier tolerance of that size, so that at 320×240 a pipe's dark rim, field joints and growth
+   patches 2–5 px inside no longer pull a border off the rim.
+5. **Per-line tests** (distractor rejection): support (fraction of stations with an inlier edge
+   point), step contrast between side windows 3–10 px away, step fraction (step / profile range),
+   sharpness in ``[min_sharpness, max_sharpness]`` (soft shadow edges are too soft, the sides of
+   thin grout lines or ropes too sharp for their step), the far-window step (12–20 px: a border's
+   step persists, a thin line's does not), opposite-polarity twins closer than
+   ``thin_line_max_px`` (both sides of a thin line), lines along the image border. Pixel
+   distances tuned at 640 px width (side and far windows, NMS distance, band step) are scaled
+   with the image width (``pixel_scale_width``; the near side window not below
+   ``side_window_min_px``): at 320×240 a pipe's dark rim and its lit inside fit within the
+   unscaled side windows, which then measured the inside's shading instead of the border.
+6. **Pairing**: near-parallel (``max_pair_angle_deg``) after undistortion, not crossing inside the
+   image, apparent width in range (and within ``track_width_tolerance`` of the tracked width), no
+   other good parallel line strictly between them (the pair would be a border and a shadow edge),
+   the pipe brighter or darker than both sides (score bonus), on the grey channel a step that
+   mostly keeps its sign along each border (``grey_step_consistency``: ``|median(step)| /
+   median(|step|)``; a line chained from the edges of unrelated stones flips it at random, which
+   gave pairs on gravel with no pipe in view), and, for pairs of confidence up to
+   ``band_check_confidence``, three tests on the **band profile** (the median over the band's
+   length of the image across it, a Radon-like projection that averages floor texture out):
+   the weaker border's step must be ``band_min_salience`` of the strongest step inside the
+   band (a border paired with a growth or shadow edge or a line of stones has a stronger step
+   inside), no border may dip or peak beyond its side levels by ``band_max_overshoot`` steps
+   (the side of a thin line), and the inside must be smooth (``band_max_roughness``: no
+   parallel thin lines inside), and no stronger step may lie just outside either border
+   (``band_min_outer_salience``: a border paired with an edge inside the pipe). In a full
+   search (acquisition; the tracker then follows the pair) every pair, however confident, is
+   also rejected when the floor's pattern runs through its band (``band_max_inside_texture``,
+   ``band_texture_continuity``: narrow ridges and valleys of the band profile, measured by a
+   grey opening and closing, as strong inside the band as outside it: tile grout lines
+   between two grout-line edges; a pipe hides the floor) and when both borders are sharp and
+   one overshoots (``band_max_overshoot_confident``: two grout-line sides around one tile).
+   The softer border of a pair must be ``pair_min_sharpness`` sharp (a border paired with
+   the soft edge of its own shadow), and a weak border as sharp as a thin line's side is not
+   paired with a much stronger one (``thin_partner_sharpness``, ``thin_partner_step_ratio``:
+   a pipe border and a grout line).
+   If only one good border was found, a
+   **partner search** repeats the Hough within ``max_pair_angle_deg`` of it with a lower vote
+   threshold (short or weak second border). The two borders of the pair chosen are then
+   **strip-polished** (``strip_polish``, :func:`~.polish.strip_polish`): each is
+   re-located on projections of a strip along it (as the projection search's refinement,
+   step 7) and measured again, and replaced when that measurement passes the per-line tests
+   with a larger support. A Hough line can be refined into a line that follows the border
+   along part of its length and leaves it a few degrees off elsewhere (a field joint or
+   growth where the pipe's step fades); the projection along the whole border finds it.
+7. **Decision**: the most likely pair whose ``confidence`` ≥ ``min_confidence``, else "no
+   pipeline" (``status`` ``"no_pipe"`` or ``"single_border"``; it never invents a border).
+   **Colour fallback** (``colour_fallback``, BGR input only): when the grey search finds no pair,
+   steps 2–7 run again on a colour-opponent channel ``w·(B, G, R)`` (``colour_weights``, default
+   ``2R − B − G``, image mean shifted to 128 DN). A brown-orange pipe on grey gravel has a weak
+   grey step whose sign changes along the border (bright and dark stones), but a strong colour
+   step of one sign. A colour pair must have the pipe on the ``colour_polarity`` side of both
+   borders and a centre line that differs from the floor outside both borders by
+   ``colour_interior_ratio`` of their steps (rejects bands between the edges of different grout
+   lines). The track remembers the channel it was found on.
+   **Projection search** (``projection_search``, colour input at least
+   ``proj_min_image_width`` wide): when the colour search finds no pair either. A thin pipe
+   far away (3–4 m, 30–45 px wide at 640 px) on gravel in turbid water is visible by eye but
+   gives no Canny edge chain (the floor's stones break it), and even its true borders fail
+   the per-line tests (edge points of 5-sample profiles scatter over the stones). Instead:
+   projections ``P(φ, ρ)`` (mean along the line; :func:`~.projection.radon`) of the
+   ``proj_weights`` channel (minus blue) on the pyramid level about ``proj_width_px`` wide, every
+   ``proj_angle_step_deg``; a step filter along ``ρ``; pairs of opposite-sign steps of
+   ``proj_min_snr`` robust spreads, ``min_width_px``–``max_width_px`` apart, with no step
+   inside as strong as the weaker border (:func:`~.projection.projection_pairs`).
+   The ``proj_max_candidates`` best are refined border by border on strip projections at
+   full resolution (fine angle and offset, :func:`~.polish.strip_refine`), measured
+   with ``proj_stations`` long-averaged profiles and the per-line tests (refitted, and with
+   ``proj_keep_strip_line`` also on the strip line itself, the better supported passing
+   measurement taken), and paired with every pair test of step 6 and of the colour channel
+   (the interior test with ``proj_interior_ratio``, across the band with
+   ``proj_interior_across``), the band-profile tests whatever the
+   confidence (a pair too narrow for them, ``≤ 4 band_step_px``, is rejected), and the
+   outer-return test (``proj_max_outer_return``, :func:`~.band.outer_return`: beyond
+   each border the floor's level, not the pipe again, as beyond a growth edge inside a pipe
+   partly in view).
+8. **Tracking** (``tracking``): the borders are predicted with constant velocity; the predicted
+   borders are first re-measured directly (``track_direct``, search ``±track_search_px``, no
+   Canny/Hough); when that fails, Canny + Hough run in a band of ``±track_roi_px`` around each
+   predicted border within ``±track_angle_deg``; when that fails too, a full search. The track is
+   dropped after ``track_max_misses`` frames without detection.
+
+Output: the two borders as two points each in normalized undistorted optical coordinates
+``(x, y, 1)`` (contract), far apart (the extreme inlier edge points of each border).
+
+Line representation (internal, :mod:`.lines`): ``l = (a, b, c)`` with ``a² + b² = 1`` and
+``a u + b v + c = 0`` in *undistorted pixel* coordinates ``u = fx x + cx``, ``v = fy y + cy``.
+
+Modules (each one stage; the stages are functions of the per-frame state
+:class:`~.frame.Frame`, tied together by :class:`~.core.LineDetector`):
+
+========================  ===================================================================
+:mod:`.params`            :class:`DetectorParams` (every threshold), :class:`Detection`, the
+                          input errors
+:mod:`.core`              :class:`LineDetector`: input checks (1), the order of the searches,
+                          the full search :func:`~.core.detect_full`, the track update
+:mod:`.frame`             :class:`~.frame.Frame` (the channel searched), the colour channels
+:mod:`.lines`             line geometry: chords, (un)distortion, TLS fits, pair width
+:mod:`.edges`             edges and binned Hough with NMS (2, 3)
+:mod:`.measure`           screening, refinement, per-line tests (4, 5)
+:mod:`.band`              the band-profile tests of a pair (6)
+:mod:`.pairing`           the pair tests and :func:`~.pairing.best_pair` (6)
+:mod:`.polish`            polish and strip polish of the chosen pair, the output (4, 6)
+:mod:`.projection`        the projection search (7)
+:mod:`.tracking`          prediction and the tracked search (8)
+:mod:`.debug`             :func:`draw_debug`
+========================  ===================================================================
+"""
+
+from __future__ import annotations
+
+from pipeline_servo.vision.detector.core import LineDetector
+from pipeline_servo.vision.detector.debug import draw_debug
+from pipeline_servo.vision.detector.lines import Line
+from pipeline_servo.vision.detector.params import (
+    Detection,
+    DetectorInputError,
+    DetectorParams,
+    UnusableImageError,
+)
+
+__all__ = [
+    "Detection",
+    "DetectorInputError",
+    "DetectorParams",
+    "Line",
+    "LineDetector",
+    "UnusableImageError",
+    "draw_debug",
+]

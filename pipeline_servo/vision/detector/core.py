@@ -1,0 +1,226 @@
+"""The detector: :class:`LineDetector` ties the stages together (see the package docstring).
+
+:meth:`LineDetector.detect` checks the image (step 1), then searches: around the tracked
+borders (:func:`~.tracking.detect_tracked`), else the full search :func:`detect_full` on
+the grey channel, on the colour-opponent channel (colour fallback) and finally the projection
+search (:func:`~.projection.detect_projection`); it updates the track (step 8). Each
+search runs on a :class:`~.frame.Frame` of its channel (:meth:`LineDetector._use`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from pipeline_servo.vision.camera import CameraModel
+from pipeline_servo.vision.detector.edges import edge_map, hough
+from pipeline_servo.vision.detector.frame import ColourOpponent, Frame, colour_channel
+from pipeline_servo.vision.detector.lines import pair_width
+from pipeline_servo.vision.detector.measure import dedupe, measure_many, screen
+from pipeline_servo.vision.detector.pairing import best_pair
+from pipeline_servo.vision.detector.params import (
+    Detection,
+    DetectorInputError,
+    DetectorParams,
+    UnusableImageError,
+)
+from pipeline_servo.vision.detector.polish import make_detection, single_detection, strip_polish
+from pipeline_servo.vision.detector.projection import detect_projection
+from pipeline_servo.vision.detector.tracking import Track, detect_tracked, predict
+
+
+def detect_full(fr: Frame, gray: NDArray[np.uint8]) -> Detection:
+    """Full search on the current channel (steps 2-7 up to the colour fallback).
+
+    Edges and Hough (:mod:`.edges`), screening and refinement (:mod:`.measure`), pairing
+    (:mod:`.pairing`), the partner search when only one good border was found, strip polish
+    and output (:mod:`.polish`).
+    """
+    edges, level, dxdy = edge_map(fr, gray)
+    lines = hough(fr, edges, level, dxdy)
+    cands = dedupe(measure_many(fr, screen(fr, lines)))
+    best = best_pair(fr, cands, None)
+    p = fr.params
+    good = [m for m in cands if m.ok]
+    if best is None and good:
+        # partner search: the other border may be short or weak; look near the best one's angle
+        m0 = max(good, key=lambda m: m.support)
+        th = math.atan2(m0.line[1], m0.line[0]) % math.pi
+        win = math.radians(p.max_pair_angle_deg)
+        votes = max(3, int(p.partner_votes_ratio * p.hough_min_votes_fraction
+                           * min(edges.shape)))
+        extra = hough(fr, edges, level, dxdy, (max(0.0, th - win), min(math.pi, th + win)),
+                      votes=votes)
+        if th - win < 0.0 or th + win > math.pi:  # the window wraps around θ = 0 = π
+            lo, hi = ((th - win) % math.pi, math.pi) if th - win < 0 else (
+                0.0, (th + win) % math.pi)
+            extra = np.concatenate([extra, hough(fr, edges, level, dxdy, (lo, hi), votes=votes)])
+        cands = dedupe(cands + measure_many(fr, screen(fr, extra)))
+        best = best_pair(fr, cands, None)
+    if best is not None and best[2] >= p.min_confidence:
+        m1, m2 = strip_polish(fr, best[0], best[1])
+        return make_detection(fr, m1, m2, best[2], "detected", len(lines))
+    good = [m for m in cands if m.ok]
+    if good:
+        return single_detection(fr.camera, max(good, key=lambda m: m.support), len(lines))
+    return Detection(None, 0.0, None, "no_pipe", n_candidates=len(lines))
+
+
+class LineDetector:
+    """Stateful border detector (see the package docstring). ``detect(image) -> Detection``.
+
+    Holds the parameters, the camera, the track and the diagnostic ``counters``; each
+    search runs the stage functions on the :class:`~.frame.Frame` of the channel searched.
+    """
+
+    def __init__(self, params: DetectorParams | None = None, camera: CameraModel | None = None
+                 ) -> None:
+        self.params = params if params is not None else DetectorParams()
+        self.camera = camera if camera is not None else CameraModel.default()
+        self._track: Track | None = None
+        self._colour: ColourOpponent | None = None  # the frame's, see detect
+        self._frame: Frame | None = None  # the channel searched (_use)
+        cam = self.camera
+        self._distorted = cam.has_distortion
+        ref = self.params.pixel_scale_width
+        # factor of the pixel distances given at pixel_scale_width (side/far windows, NMS)
+        self._px_scale = cam.width / ref if ref > 0 else 1.0
+        self.counters: dict[str, int] = {}
+
+    # ------------------------------------------------------------------ public
+    def reset(self) -> None:
+        """Forget the tracked borders (next frame: full search)."""
+        self._track = None
+
+    def detect(self, image: NDArray[np.uint8]) -> Detection:
+        """Detect the pipeline's two borders in a mono8 ``(H, W)`` or BGR ``(H, W, 3)`` image.
+
+        Raises:
+            DetectorInputError: wrong dtype/shape, zero size, size different from the camera's.
+            UnusableImageError: black, saturated, constant or pure-noise image (tracker reset).
+        """
+        gray = self._check(image)
+        p = self.params
+        self._grey_small = self._small
+        colour = (image[:, :, :3] if p.colour_fallback and image.ndim == 3
+                  and image.shape[2] in (3, 4) else None)
+        # for colour_steps_consistent (converted when needed)
+        self._colour = None if colour is None else ColourOpponent(colour, p)
+        det: Detection | None = None
+        channel = "grey"
+        if p.tracking and self._track is not None:
+            channel = self._track.channel if colour is not None else "grey"
+            work = gray if channel == "grey" else self._use_colour(colour)
+            fr = self._use(work, channel)
+            det = detect_tracked(fr, work, self._track)
+            if det is not None:
+                self._count("tracked")
+        if det is None:
+            channel = "grey"
+            fr = self._use(gray, channel)
+            det = detect_full(fr, gray)
+            if det.borders is None and colour is not None:
+                work = self._use_colour(colour)
+                fr = self._use(work, "colour")
+                det_c = detect_full(fr, work)
+                if det_c.borders is not None:
+                    det, channel = det_c, "colour"
+                    self._count("colour")
+            if (det.borders is None and p.projection_search and colour is not None
+                    and self.camera.width >= p.proj_min_image_width):
+                self._use(self._use_colour(colour, p.proj_weights), "colour")
+                det_p = self._detect_projection()
+                if det_p is not None:
+                    det, channel = det_p, "colour"
+                    self._count("projection")
+        if det.borders is not None and det.lines_px is not None:
+            w = pair_width(self.camera, det.lines_px[0], det.lines_px[1])
+            pred = None
+            if self._track is not None and self._track.misses == 0:
+                cam = self.camera
+                pred = predict(self._track.lines, det.lines_px, (cam.width - 1) / 2.0,
+                               (cam.height - 1) / 2.0)
+            self._track = Track(lines=det.lines_px.copy(), width=w, predicted=pred,
+                                channel=channel)
+        elif self._track is not None:
+            misses = self._track.misses + 1
+            self._track = (None if misses > p.track_max_misses
+                           else dataclasses.replace(self._track, misses=misses))
+        self._count(det.status)
+        return det
+
+    # ------------------------------------------------------------------ input
+    def _use_colour(self, colour: NDArray[np.uint8],
+                    weights: tuple[float, float, float] | None = None) -> NDArray[np.uint8]:
+        """:func:`~.frame.colour_channel` with these parameters."""
+        return colour_channel(colour, self.params, weights)
+
+    def _use(self, work: NDArray[np.uint8], channel: str) -> Frame:
+        """Make ``work`` the image that edges and profiles are computed on (its :class:`Frame`)."""
+        image_f = work.astype(np.float32)  # profiles are sampled from this
+        self._small = self._grey_small if channel == "grey" else cv2.pyrDown(work)
+        self._frame = Frame(
+            params=self.params, camera=self.camera, distorted=self._distorted,
+            px_scale=self._px_scale, image_f=image_f, small=self._small,
+            polarity=0 if channel == "grey" else self.params.colour_polarity,
+            colour=self._colour, count=self._count)
+        return self._frame
+
+    def _count(self, key: str) -> None:
+        self.counters[key] = self.counters.get(key, 0) + 1
+
+    def _check(self, image: Any) -> NDArray[np.uint8]:
+        cam, p = self.camera, self.params
+        if not isinstance(image, np.ndarray):
+            raise DetectorInputError(f"image must be a numpy array, got {type(image).__name__}",
+                                     "type")
+        if image.dtype != np.uint8:
+            raise DetectorInputError(f"image must be uint8, got {image.dtype}", "dtype")
+        if image.size == 0:
+            raise DetectorInputError(f"image has zero size {image.shape}", "empty")
+        if image.ndim == 3 and image.shape[2] == 1:
+            image = image[:, :, 0]
+        if image.ndim == 2:
+            gray = np.ascontiguousarray(image)
+        elif image.ndim == 3 and image.shape[2] in (3, 4):
+            code = cv2.COLOR_BGR2GRAY if image.shape[2] == 3 else cv2.COLOR_BGRA2GRAY
+            gray = cv2.cvtColor(np.ascontiguousarray(image), code)
+        else:
+            raise DetectorInputError(f"image must be (H, W) or (H, W, 3), got {image.shape}",
+                                     "shape")
+        if gray.shape != (cam.height, cam.width):
+            raise DetectorInputError(
+                f"image is {gray.shape[1]}x{gray.shape[0]}, camera model is "
+                f"{cam.width}x{cam.height}", "size_mismatch")
+        mean, std = cv2.meanStdDev(gray)
+        m, s = float(mean[0, 0]), float(std[0, 0])
+        reason = None
+        if m < p.min_mean_intensity:
+            reason = "black"
+        elif m > p.max_mean_intensity:
+            reason = "white"
+        elif s < p.min_std_intensity:
+            reason = "constant"
+        else:
+            small = cv2.pyrDown(gray)
+            self._small = small  # reused as the first pyramid level
+            s2 = float(cv2.meanStdDev(small)[1][0, 0])
+            if (s2 * s2) / (s * s) < p.min_structure_ratio:
+                reason = "noise"
+        if reason is not None:
+            self.reset()
+            self._count("unusable_" + reason)
+            raise UnusableImageError(
+                f"unusable image ({reason}: mean {m:.1f}, std {s:.1f})", reason)
+        return gray
+
+    # ------------------------------------------------------------------ searches
+    def _detect_projection(self) -> Detection | None:
+        """Projection search on the current channel (:func:`.projection.detect_projection`)."""
+        assert self._frame is not None
+        return detect_projection(self._frame)

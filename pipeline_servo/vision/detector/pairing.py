@@ -1,0 +1,253 @@
+"""Pairing: the pair tests and the choice of the most likely pair (step 6).
+
+:func:`best_pair` pairs the good :class:`~.measure.Measured` lines (near-parallel, not
+crossing in the image, width in range and near the tracked width), scores the pairs and
+returns the first, best first, that passes every test: no other good line between the borders
+(:func:`encloses`), neither border the side of a thin line (:func:`is_thin_line_side`),
+sharpness, the band-profile tests (:mod:`.band`), on a colour channel the coloured interior
+(:func:`coloured_interior`), on the grey channel a step that keeps its sign (else
+:func:`colour_steps_consistent`). The full search, the projection search and the tracker call
+it.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import TYPE_CHECKING
+
+import cv2
+import numpy as np
+
+from pipeline_servo.vision.detector.band import band_tests, outer_return
+from pipeline_servo.vision.detector.frame import Frame
+from pipeline_servo.vision.detector.lines import cross_inside, line_angle, pair_width, to_image_px
+from pipeline_servo.vision.detector.measure import Measured, side_windows
+from pipeline_servo.vision.detector.params import DetectorParams
+
+if TYPE_CHECKING:
+    from pipeline_servo.vision.detector.tracking import Track
+
+
+def is_thin_line_side(p: DetectorParams, m: Measured, cands: list[Measured]) -> bool:
+    """Whether ``m`` has an opposite-polarity twin within ``thin_line_max_px`` (see params).
+
+    The twin must be at least ``thin_line_twin_sharpness_ratio`` as sharp as ``m``: both
+    sides of a thin line have the same blur; a pipe border's soft shadow edge beside it is
+    no twin (but the border is the shadow edge's sharp twin, so that edge is rejected).
+    """
+    if p.thin_line_max_px <= 0:
+        return False
+    mid = m.ends.mean(axis=0)
+    for k in cands:
+        if k is m or k.support < 0.8 * p.min_support:
+            continue
+        da = abs(line_angle(k.line) - line_angle(m.line))
+        if min(da, math.pi - da) > math.radians(2.0):
+            continue
+        dist = float(k.line[:2] @ mid + k.line[2])
+        if not 1.0 < abs(dist) < p.thin_line_max_px:
+            continue
+        if k.sharpness < p.thin_line_twin_sharpness_ratio * m.sharpness:
+            continue  # a soft shadow or shading edge beside a sharp edge, not a thin line
+        same_dir = float(k.line[:2] @ m.line[:2]) > 0
+        if (k.step if same_dir else -k.step) * m.step < 0:
+            return True
+    return False
+
+
+def encloses(p: DetectorParams, m1: Measured, m2: Measured, good: list[Measured]
+             ) -> bool:
+    """Whether another good line, near-parallel to both, lies between ``m1`` and ``m2``."""
+    c1, c2 = m1.ends.mean(axis=0), m2.ends.mean(axis=0)
+    s1 = float(m1.line[:2] @ c2 + m1.line[2])
+    s2 = float(m2.line[:2] @ c1 + m2.line[2])
+    lim = math.radians(p.max_pair_angle_deg)
+    for k in good:
+        if k is m1 or k is m2:
+            continue
+        ck = k.ends.mean(axis=0)
+        a = float(m1.line[:2] @ ck + m1.line[2])
+        b = float(m2.line[:2] @ ck + m2.line[2])
+        # strictly inside, and not just a second edge hugging one of the borders
+        gap = max(6.0, 0.15 * min(abs(s1), abs(s2)))
+        if a * s1 <= 0 or b * s2 <= 0 or abs(a) < gap or abs(b) < gap:
+            continue
+        ok = True
+        for m in (m1, m2):
+            da = abs(line_angle(k.line) - line_angle(m.line))
+            ok &= min(da, math.pi - da) <= lim
+        if ok:
+            return True
+    return False
+
+
+def coloured_interior(fr: Frame, m1: Measured, m2: Measured, ratio: float,
+                      fractions: tuple[float, ...] = (0.5,)) -> bool:
+    """Colour channel: whether the centre line between the borders differs from the floor.
+
+    At 16 stations along ``m1``'s inlier span: the points at ``fractions`` of the way
+    between the borders (the centre point by default; 1/4, 1/2, 3/4 for a projection pair
+    with ``proj_interior_across``) and the points ``mean(far_window_px)`` outside each
+    border; the medians of ``polarity × (inside − outside_i)`` must reach ``ratio ×
+    |step_i|`` (``ratio``: ``colour_interior_ratio``, or ``proj_interior_ratio`` for a
+    projection pair).
+    """
+    p = fr.params
+    l1, l2 = m1.line, m2.line
+    c1, c2 = m1.ends.mean(axis=0), m2.ends.mean(axis=0)
+    s1 = math.copysign(1.0, float(l1[:2] @ c2 + l1[2]))  # towards the inside from m1
+    s2 = math.copysign(1.0, float(l2[:2] @ c1 + l2[2]))
+    t = (np.arange(16) + 0.5) / 16.0
+    pts = m1.ends[0][None, :] + t[:, None] * (m1.ends[1] - m1.ends[0])[None, :]
+    d2 = pts @ l2[:2] + l2[2]
+    on2 = pts - d2[:, None] * l2[None, :2]
+    fra = np.asarray(fractions, dtype=float)
+    mid = (pts[None, :, :] + fra[:, None, None] * (on2 - pts)[None, :, :]).reshape(-1, 2)
+    far = 0.5 * (p.far_window_px[0] + p.far_window_px[1]) * fr.px_scale
+    out1 = pts - (s1 * far) * l1[None, :2]
+    out2 = on2 - (s2 * far) * l2[None, :2]
+    P = to_image_px(fr.camera, fr.distorted, np.concatenate([mid, out1, out2])).astype(np.float32)
+    v = cv2.remap(fr.image_f, P.reshape(1, -1, 2), None, cv2.INTER_LINEAR,
+                  borderMode=cv2.BORDER_REPLICATE).reshape(fra.size + 2, 16).astype(float)
+    pol = float(fr.polarity)
+    d_1 = float(np.median(pol * (v[:-2] - v[-2][None, :])))
+    d_2 = float(np.median(pol * (v[:-2] - v[-1][None, :])))
+    return d_1 >= ratio * m1.abs_step and d_2 >= ratio * m2.abs_step
+
+
+def colour_steps_consistent(fr: Frame, m1: Measured, m2: Measured) -> bool:
+    """Whether a grey pair's borders keep one colour step sign (``colour_step_consistency``).
+
+    At 16 stations along each border's inlier span (3 samples along it), the mean of the
+    colour-opponent channel in the side windows (:func:`side_windows`) towards the other
+    border minus the mean away from it, times ``colour_polarity``: its median over its
+    median absolute value must reach ``colour_step_consistency`` and its median absolute
+    value ``min_step_contrast``, for both borders. ``False`` on mono input.
+    """
+    p = fr.params
+    if p.colour_step_consistency > 1.0 or fr.colour is None:
+        return False
+    colour_f = fr.colour.image_f()  # converted on the frame's first use
+    near = side_windows(fr.params, fr.px_scale)[0]
+    offs = np.linspace(1.0, near, max(2, math.ceil(near)))
+    pol = float(p.colour_polarity) or 1.0
+    t = (np.arange(16) + 0.5) / 16.0
+    for m, other in ((m1, m2), (m2, m1)):
+        c_o = other.ends.mean(axis=0)
+        n_in = m.line[:2] * math.copysign(1.0, float(m.line[:2] @ c_o + m.line[2]))
+        w = np.array([-n_in[1], n_in[0]])
+        st = m.ends[0][None, :] + t[:, None] * (m.ends[1] - m.ends[0])[None, :]
+        al = np.array([-1.0, 0.0, 1.0])
+        o = np.concatenate([offs, -offs])
+        P = (st[:, None, None, :] + o[None, :, None, None] * n_in[None, None, None, :]
+             + al[None, None, :, None] * w[None, None, None, :])
+        Pi = to_image_px(fr.camera, fr.distorted, P).astype(np.float32).reshape(16, -1, 2)
+        v = cv2.remap(colour_f, Pi, None, cv2.INTER_LINEAR,
+                      borderMode=cv2.BORDER_REPLICATE).reshape(16, 2, -1).mean(axis=2)
+        step = pol * (v[:, 0] - v[:, 1])
+        a = float(np.median(np.abs(step)))
+        if a < p.min_step_contrast or float(np.median(step)) < p.colour_step_consistency * a:
+            return False
+    return True
+
+
+def best_pair(
+    fr: Frame, cands: list[Measured], track: Track | None, projected: bool = False
+) -> tuple[Measured, Measured, float] | None:
+    """The most likely pair of ``cands`` that passes the pair tests: ``(m1, m2, confidence)``.
+
+    ``None`` when no pair passes (see the module docstring and the package docstring, step
+    6). ``track``: the tracked pair (the pair's width must be within
+    ``track_width_tolerance`` of its width), ``None`` in a full search, which also runs the
+    acquisition tests (``band_max_inside_texture``, ``band_max_overshoot_confident``) on
+    every pair. ``projected``: a projection-search pair (band tests whatever its confidence,
+    ``proj_max_outer_return``, ``proj_interior_ratio``).
+    """
+    p = fr.params
+    good = [m for m in cands if m.ok and not is_thin_line_side(p, m, cands)]
+    pairs: list[tuple[float, Measured, Measured]] = []
+    for i in range(len(good)):
+        for j in range(i + 1, len(good)):
+            m1, m2 = good[i], good[j]
+            a1, a2 = line_angle(m1.line), line_angle(m2.line)
+            da = abs(a1 - a2)
+            da = min(da, math.pi - da)
+            if da > math.radians(p.max_pair_angle_deg):
+                continue
+            if cross_inside(fr.camera, m1.line, m2.line):
+                continue
+            w = pair_width(fr.camera, m1.line, m2.line)
+            if not (p.min_width_px <= w <= p.max_width_px):
+                continue
+            if track is not None and np.isfinite(track.width):
+                if abs(w - track.width) > p.track_width_tolerance * track.width:
+                    continue
+            # inside contrast: step towards the other line
+            c2 = m2.ends.mean(axis=0)
+            c1 = m1.ends.mean(axis=0)
+            in1 = m1.step * np.sign(m1.line[:2] @ c2 + m1.line[2])
+            in2 = m2.step * np.sign(m2.line[:2] @ c1 + m2.line[2])
+            same = in1 * in2 > 0
+            if fr.polarity and not (in1 * fr.polarity > 0 and in2 * fr.polarity > 0):
+                continue
+            score = min(m1.support, m2.support) + (p.polarity_bonus if same else 0.0)
+            score += 0.3 * min(m1.sharpness / 0.5, m2.sharpness / 0.5, 1.0)
+            pairs.append((score, m1, m2))
+    pairs.sort(key=lambda t: -t[0])
+    for _, m1, m2 in pairs:
+        if p.reject_enclosing_pairs and encloses(p, m1, m2, good):
+            continue
+        conf = min(1.0, min(m1.support, m2.support) / 0.8)
+        c2 = m2.ends.mean(axis=0)
+        c1 = m1.ends.mean(axis=0)
+        in1 = m1.step * np.sign(m1.line[:2] @ c2 + m1.line[2])
+        in2 = m2.step * np.sign(m2.line[:2] @ c1 + m2.line[2])
+        if in1 * in2 <= 0:
+            conf *= 1.0 - 0.5 * p.polarity_bonus
+        contrast = min(m1.abs_step, m2.abs_step)
+        conf *= min(1.0, contrast / (1.5 * max(p.min_step_contrast, 1e-6)))
+        if conf < p.min_confidence:
+            continue  # a less likely pair may still be confident enough
+        gated = (projected or conf <= p.band_check_confidence) and (
+            p.band_min_salience > 0 or p.band_max_overshoot < 10.0
+            or p.band_max_roughness < 10.0)
+        if min(m1.sharpness, m2.sharpness) < p.pair_min_sharpness:
+            continue  # one border is a soft shadow or shading edge
+        weak, strong = (m1, m2) if m1.abs_step <= m2.abs_step else (m2, m1)
+        if (weak.sharpness >= p.thin_partner_sharpness
+                and weak.abs_step < p.thin_partner_step_ratio * strong.abs_step):
+            continue  # a border paired with the side of a thin line (grout, rope)
+        # the tests of every pair run when a pipe is acquired (full search, no track): the
+        # tracker then follows that pair (tracked width, predicted borders)
+        acquire = track is None and (p.band_max_inside_texture < 100.0
+                                     or p.band_max_overshoot_confident < 10.0)
+        if gated or acquire:
+            sal, over, rough, t_in, t_out, outer = band_tests(fr, m1, m2)
+            if projected and math.isinf(sal):
+                continue  # too narrow for the band tests a projection pair must pass
+            if projected and outer_return(fr, m1, m2) > p.proj_max_outer_return:
+                fr.count("rejected_outer_return")
+                continue  # a border paired with an edge inside a pipe partly in view
+            if gated and (sal < p.band_min_salience or over > p.band_max_overshoot
+                          or rough > p.band_max_roughness
+                          or outer < p.band_min_outer_salience):
+                continue  # not the two borders of one pipe (see _band_tests)
+            if (not gated and over > p.band_max_overshoot_confident
+                    and min(m1.sharpness, m2.sharpness) >= p.band_overshoot_min_sharpness):
+                fr.count("rejected_thin_line_pair")
+                continue  # both borders are sides of thin lines (see _band_tests)
+            if (t_in > p.band_max_inside_texture
+                    and t_out >= p.band_texture_continuity * t_in):
+                fr.count("rejected_floor_texture")
+                continue  # the floor's pattern runs through the band
+        if fr.polarity:
+            ratio = p.proj_interior_ratio if projected else p.colour_interior_ratio
+            fracs = (0.25, 0.5, 0.75) if projected and p.proj_interior_across else (0.5,)
+            if not coloured_interior(fr, m1, m2, ratio, fracs):
+                continue
+        elif (min(abs(m1.step) / max(m1.abs_step, 1e-6),
+                  abs(m2.step) / max(m2.abs_step, 1e-6)) < p.grey_step_consistency
+              and not colour_steps_consistent(fr, m1, m2)):
+            continue  # grey: a border whose step keeps flipping sign is chained texture
+        return m1, m2, float(np.clip(conf, 0.0, 1.0))
+    return None

@@ -1,0 +1,415 @@
+"""Parameters, errors and result of the border detector.
+
+:class:`DetectorParams` holds every threshold of every stage (the ``line_detector`` node
+declares one ROS parameter per field, with the range and description of its metadata);
+:class:`Detection` is what :meth:`~.core.LineDetector.detect`
+returns; :class:`DetectorInputError` and :class:`UnusableImageError` are what it raises on
+images it cannot use (step 1 of the pipeline, see the package docstring).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+
+class DetectorInputError(ValueError):
+    """The image cannot be processed: wrong type, shape or size (``reason`` says which)."""
+
+    def __init__(self, message: str, reason: str = "invalid") -> None:
+        super().__init__(message)
+        self.reason = reason
+
+
+class UnusableImageError(DetectorInputError):
+    """A well-formed image without usable content: ``reason`` ∈ black, white, constant, noise."""
+
+
+def _p(default: Any, lo: float | None, hi: float | None, doc: str) -> Any:
+    return field(default=default, metadata={"range": (lo, hi), "doc": doc})
+
+
+@dataclass(frozen=True)
+class DetectorParams:
+    """Every threshold of the detector (ROS parameters of ``line_detector`` under these names).
+
+    Use :meth:`field_ranges` for ``name → (min, max, description)``.
+    """
+
+    # -- input checks
+    min_mean_intensity: float = _p(4.0, 0.0, 128.0, "mean grey below this: black image [DN]")
+    max_mean_intensity: float = _p(251.0, 128.0, 255.0, "mean grey above this: saturated [DN]")
+    min_std_intensity: float = _p(1.5, 0.0, 50.0, "grey std below this: constant image [DN]")
+    min_structure_ratio: float = _p(
+        0.3, 0.0, 1.0,
+        "var(pyrDown(I)) / var(I) below this: pure noise (white noise gives ~0.08)")
+    # -- edges
+    pyramid_levels: int = _p(1, 0, 2, "pyrDown steps before Canny/Hough (0 = full resolution)")
+    local_contrast_window: int = _p(
+        31, 0, 255, "edges on I / boxFilter(I) (Weber contrast) with this window [px of the "
+        "level], so that borders in dark parts of the image count as much (0 = off)")
+    canny_auto: bool = _p(True, None, None, "Canny thresholds from the gradient distribution")
+    canny_high_percentile: float = _p(
+        90.0, 50.0, 99.9, "auto: high threshold = this percentile of |Sobel gradient|")
+    canny_low_ratio: float = _p(0.4, 0.05, 1.0, "Canny low threshold = ratio × high threshold")
+    canny_high_min: float = _p(20.0, 1.0, 2000.0, "lower bound of the (auto) high threshold")
+    canny_high: float = _p(120.0, 1.0, 2000.0, "fixed Canny high threshold (canny_auto false)")
+    hough_orientation_bins: int = _p(
+        12, 1, 36, "edge pixels vote only for line angles near their gradient direction: the "
+        "angle range is split into this many bins, one HoughLines call each (1 = plain Hough)")
+    hough_bin_margin_deg: float = _p(
+        4.0, 0.0, 20.0, "gradient-angle tolerance of a bin beyond its edges [deg]")
+    # -- Hough
+    hough_rho_px: float = _p(1.0, 0.25, 5.0, "Hough distance resolution [px of the level]")
+    hough_theta_deg: float = _p(1.0, 0.1, 5.0, "Hough angle resolution [deg]")
+    hough_min_votes_fraction: float = _p(
+        0.15, 0.02, 1.0, "min Hough votes as a fraction of the level's smaller side")
+    hough_lines_per_bin: int = _p(20, 1, 200, "strongest Hough lines kept per orientation bin")
+    max_candidates: int = _p(40, 2, 200, "Hough lines kept after non-maximum suppression")
+    n_screen_stations: int = _p(16, 4, 100, "profiles per line when screening candidates")
+    max_refined: int = _p(8, 2, 100, "candidates refined after screening (best first)")
+    nms_angle_deg: float = _p(2.0, 0.0, 20.0, "candidates closer in angle are merged [deg]")
+    nms_distance_px: float = _p(5.0, 0.0, 50.0, "… and closer in distance [full-res px at "
+                                "pixel_scale_width; scaled with the image width]")
+    # -- refinement
+    n_stations: int = _p(40, 8, 400, "intensity profiles across each line")
+    screen_search_px: float = _p(6.0, 1.0, 40.0, "edge search half-width when screening [px]")
+    refine_search_px: float = _p(3.0, 1.0, 40.0, "edge search half-width, first pass [px]")
+    pixel_scale_width: int = _p(
+        640, 0, 8192, "image width [px] at which the distances marked 'scaled' are given; at "
+        "another width they are scaled by width / this (the scene's features shrink with the "
+        "image; 0 = never scale)")
+    side_window_px: tuple[float, float] = _p(
+        (3.0, 10.0), 0.0, 60.0, "distances [px, scaled] of the side windows of the step test")
+    side_window_min_px: float = _p(
+        3.0, 0.0, 20.0, "the near side window is not scaled below this distance [px, not "
+        "scaled: the edge's own blur] (its far end moves with it)")
+    polarity_free: bool = _p(True, None, None, "edge points are gradient maxima of either sign "
+                             "(textured floors flip a border's polarity locally)")
+    inlier_tol_px: float = _p(1.0, 0.1, 10.0, "edge points farther from the fit are outliers")
+    polish_borders: bool = _p(
+        True, None, None, "images narrower than pixel_scale_width: the two borders of a "
+        "detection are measured once more with profiles sampled every width / "
+        "pixel_scale_width px (bicubic) and refine_search_px, inlier_tol_px, edge_min_gradient "
+        "and the sharpness in px at pixel_scale_width, and replaced when they pass the "
+        "per-line tests (at 320×240 a pipe's dark rim, field joints and growth lie within "
+        "the 1 px sampled profiles' search window and tolerance and pull a border off the "
+        "rim; benchmark, seed 1, at 320×240: offset error median 0.31 → 0.19 px, p95 1.08 → "
+        "0.82 px at 640 px width, correct 552 → 554, wrong 35 → 33; tracked sequences at "
+        "320×240: wrong 12 → 5 of 1200 frames; +1.3 ms a frame at 320×240)")
+    edge_min_gradient: float = _p(3.0, 0.0, 255.0, "min |gradient| of an edge point [DN/px]")
+    # -- per-line tests
+    min_support: float = _p(0.4, 0.0, 1.0, "min fraction of stations with an inlier edge")
+    min_step_contrast: float = _p(5.0, 0.0, 255.0, "min |mean(side+) − mean(side−)| [DN]")
+    min_step_fraction: float = _p(
+        0.3, 0.0, 1.0, "min step / (max − min) of the profile (rejects grout lines, ropes)")
+    min_sharpness: float = _p(
+        0.12, 0.0, 1.0, "min peak gradient / step [1/px] (rejects soft shadow edges)")
+    max_sharpness: float = _p(
+        1.2, 0.1, 10.0, "max peak gradient / step [1/px]: a blurred step has about 0.6; the "
+        "side of a thin dark or bright line (grout, rope) has more")
+    border_margin_px: float = _p(4.0, 0.0, 100.0, "lines within this of an image edge: rejected")
+    min_border_length_px: float = _p(60.0, 2.0, 2000.0, "min length of a border's inlier span")
+    # -- pairing
+    max_pair_angle_deg: float = _p(12.0, 0.0, 45.0, "max angle between the two borders [deg]")
+    min_width_px: float = _p(8.0, 1.0, 2000.0, "min apparent pipe width [px]")
+    max_width_px: float = _p(560.0, 2.0, 4000.0, "max apparent pipe width [px]")
+    far_window_px: tuple[float, float] = _p(
+        (12.0, 20.0), 0.0, 100.0, "distances [px, scaled] of the far side windows: a border's step "
+        "persists there, the step of a thin line's side does not")
+    min_far_step_ratio: float = _p(
+        0.25, 0.0, 2.0, "min (step between the far windows) / (step between the near windows)")
+    thin_line_max_px: float = _p(
+        12.0, 0.0, 100.0, "two near-parallel (≤ 2°) opposite-polarity edges closer than this "
+        "are the sides of a thin line (grout, rope, cable): both rejected (0 = off)")
+    thin_line_twin_sharpness_ratio: float = _p(
+        0.4, 0.0, 1.0, "an opposite-polarity twin counts (thin_line_max_px) only if it is at "
+        "least this fraction as sharp as the line: the two sides of one thin line are blurred "
+        "alike (tiles, benchmark at 640×480: ratio ≥ 0.5), while a sharp pipe border next to "
+        "the soft edge of its own shadow or of shading has a twin 0.15–0.4 as sharp; 0 = "
+        "every twin counts")
+    reject_enclosing_pairs: bool = _p(
+        True, None, None, "reject a pair that encloses another good near-parallel line (the "
+        "pair would be a border and a shadow edge around the other border)")
+    colour_fallback: bool = _p(
+        True, None, None, "colour images: when the grey search finds no pair, search again "
+        "(same tests) on the colour-opponent channel (see colour_weights); a brown-orange pipe "
+        "on a grey, textured floor has a weak, sign-changing grey step but a strong colour step")
+    colour_weights: tuple[float, float, float] = _p(
+        (-1.0, -1.0, 2.0), -4.0, 4.0, "colour-opponent channel = w_B B + w_G G + w_R R, "
+        "shifted so that its image mean is 128 DN, saturated to [0, 255] (default: twice red "
+        "minus the mean of blue and green)")
+    colour_blur_sigma: float = _p(
+        0.0, 0.0, 5.0, "Gaussian blur of the colour-opponent channel [px] (colour is noisier "
+        "than grey and, after JPEG, has half the resolution; 0 = off)")
+    colour_polarity: int = _p(
+        1, -1, 1, "colour channel: +1 = a pair is accepted only if the pipe is brighter in the "
+        "colour-opponent channel than the floor on both sides (a red-brown pipe is redder than "
+        "the floor), −1 = darker, 0 = either")
+    colour_interior_ratio: float = _p(
+        0.8, 0.0, 2.0, "colour channel: the pipe's centre line must differ from the floor "
+        "(far_window_px outside each border, median along the borders) by at least this "
+        "fraction of that border's step, with the colour_polarity sign (a band between two "
+        "edges of different tile grout lines is not a coloured pipe)")
+    grey_step_consistency: float = _p(
+        0.5, 0.0, 1.0, "grey channel: min |median(step)| / median(|step|) of both borders of a "
+        "pair (1 = the step keeps its sign all along the border; an edge chained from unrelated "
+        "stones flips it at random; 0 = off)")
+    colour_step_consistency: float = _p(
+        0.8, 0.0, 2.0, "colour images: a grey pair that fails grey_step_consistency is still "
+        "accepted when, in the colour-opponent channel (colour_weights), both borders' steps "
+        "across the grey-refined lines keep their sign with the pipe on the colour_polarity "
+        "side (min median(polarity × step towards the pipe) / median(|step|) over 16 stations "
+        "of each border, and median |step| ≥ min_step_contrast): a brown pipe on gravel is "
+        "between the bright and the dark stones in grey, so its grey step flips along the "
+        "border, but it is redder than every stone (> 1 = off)")
+    band_check_confidence: float = _p(
+        0.8, 0.0, 1.0, "the band-profile tests (band_*) check pairs of at most this "
+        "confidence (1 = every pair): a confident pair of long, well-supported borders is "
+        "taken as is (large growth patches along a close pipe upset its median profile)")
+    band_min_salience: float = _p(
+        0.5, 0.0, 5.0, "min salience of a pair's weaker border in the band's projection "
+        "profile: its step over the strongest step inside the band (0 = off)")
+    band_max_overshoot: float = _p(
+        2.0, 0.0, 10.0, "max overshoot of a border in the band profile: its excursion beyond "
+        "its side levels within the near side-window distance, over its step (10 = off)")
+    band_max_roughness: float = _p(
+        1.0, 0.0, 10.0, "max roughness of the band profile inside a pair: max |P − running "
+        "median| over the weaker border's step (10 = off)")
+    band_step_px: float = _p(
+        4.0, 1.0, 40.0, "half-width of the step filter on the band profile [px at 640 px image "
+        "width; scaled with the image width]")
+    band_max_overshoot_confident: float = _p(
+        2.0, 0.0, 10.0, "band_max_overshoot for the pairs of a full search above "
+        "band_check_confidence whose two borders are both at least "
+        "band_overshoot_min_sharpness sharp: two sides of "
+        "different tile grout lines around one tile make a confident pair (10 = off)")
+    band_overshoot_min_sharpness: float = _p(
+        0.75, 0.0, 10.0, "see band_max_overshoot_confident [1/px]: the sides of thin lines "
+        "are sharp (about 1), the dark rim of a close lit pipe is a softer step (about 0.5), "
+        "which the band profile also shows as an overshoot")
+    pair_min_sharpness: float = _p(
+        0.15, 0.0, 10.0, "min sharpness [1/px] of the softer border of a pair (stricter than "
+        "min_sharpness for single lines): a pipe border paired with the soft edge of its own "
+        "shadow on the floor, or with a soft shading edge, has one border near min_sharpness; "
+        "a pipe's two silhouette edges are both blurred steps (about 0.3-0.6)")
+    thin_partner_sharpness: float = _p(
+        0.85, 0.0, 10.0, "a pair is rejected when its weaker border (smaller step) is at least "
+        "this sharp [1/px], like the side of a thin line, and has less than "
+        "thin_partner_step_ratio of the other border's step: a pipe border paired with a tile "
+        "grout line (10 = off)")
+    thin_partner_step_ratio: float = _p(
+        0.4, 0.0, 1.0, "see thin_partner_sharpness: max step ratio weaker / stronger border")
+    band_min_outer_salience: float = _p(
+        1.0, 0.0, 10.0, "band test (pairs up to band_check_confidence): min step of each "
+        "border in the band profile over the strongest step outside it within "
+        "band_outer_reach_px (a border paired with a growth-patch or shading edge inside the "
+        "pipe has the pipe's other border just outside; 0 = off)")
+    band_outer_reach_px: float = _p(
+        40.0, 0.0, 400.0, "see band_min_outer_salience: how far outside each border [px, "
+        "scaled; also at most 0.6 of the pair's width, the extent of the band profile]")
+    band_texture_window_px: float = _p(
+        8.0, 1.0, 60.0, "length of the grey opening/closing that measures narrow ridges and "
+        "valleys (tile grout, lines of stones) on the band profile [px, scaled]")
+    band_max_inside_texture: float = _p(
+        1.0, 0.0, 100.0, "texture continuation test of every pair of a full search (not "
+        "gated by band_check_confidence; a tracked pair is checked only below it): a pair is "
+        "rejected when the band profile's largest narrow "
+        "ridge or valley strictly inside the band exceeds this fraction of the stronger "
+        "border's step AND the floor outside has ridges or valleys of at least "
+        "band_texture_continuity of that size (the floor's pattern continues through the band: "
+        "two grout lines, not a pipe; 100 = off)")
+    band_texture_continuity: float = _p(
+        0.6, 0.0, 10.0, "see band_max_inside_texture: min (largest narrow ridge or valley "
+        "outside the band) / (largest inside) of a band that the floor's texture runs through")
+    polarity_bonus: float = _p(0.15, 0.0, 1.0, "score bonus when the pipe is brighter/darker "
+                               "than both sides")
+    partner_votes_ratio: float = _p(
+        0.5, 0.05, 1.0, "one good border alone: Hough again within max_pair_angle_deg of it "
+        "with this fraction of the vote threshold, to find the other border")
+    min_confidence: float = _p(0.5, 0.0, 1.0, "below this: no pipeline")
+    strip_polish: bool = _p(
+        True, None, None, "the two borders of a full-search pair are re-located on strip "
+        "projections along them (rotated within ±strip_polish_angle_deg, shifted within "
+        "±strip_polish_shift_px) and measured again; a border is replaced when that "
+        "measurement passes the per-line tests with a larger support (a Hough line refined "
+        "into a line that leaves the border along part of its length)")
+    strip_polish_angle_deg: float = _p(
+        1.5, 0.25, 10.0, "see strip_polish: rotation range [deg] (steps of "
+        "proj_refine_angle_deg about the chord's midpoint)")
+    strip_polish_shift_px: float = _p(
+        4.0, 1.0, 40.0, "see strip_polish: shift range [px, scaled]")
+    # -- projection search (fallback when the Canny/Hough searches find no pair)
+    projection_search: bool = _p(
+        True, None, None, "colour images: when the Canny/Hough searches (grey, then colour) "
+        "find no pair, search pairs of opposite steps in projections (Radon-like sums along "
+        "lines) of the proj_weights channel on a coarse pyramid level: a faint, thin pipe "
+        "on a textured floor in turbid water gives no Canny edge chain")
+    proj_weights: tuple[float, float, float] = _p(
+        (-1.0, 0.0, 0.0), -4.0, 4.0, "channel of the projection search, w_B B + w_G G + w_R R "
+        "(as colour_weights; its tests use colour_polarity): default minus blue, in which a "
+        "brown pipe on grey gravel under blue-green water light differs most and which, "
+        "unlike the colour-opponent channel, keeps JPEG's full-resolution luma detail (benchmark "
+        "at 640×480, interior ratio 0.8: 18 more correct than without the projection search, "
+        "the colour-opponent channel 11; neither more wrong)")
+    proj_min_image_width: int = _p(
+        480, 0, 8192, "the projection search runs on images at least this wide [px]: at "
+        "320×240 its borders were located only to 2–5 px often, and it added wrong "
+        "detections there (benchmark, seed 1: 52 more correct, 6 more wrong; 0 = on)")
+    proj_width_px: int = _p(
+        160, 40, 1280, "the projections are taken on the first pyramid level at most 1.5 "
+        "times this wide [px]")
+    proj_angle_step_deg: float = _p(1.5, 0.25, 10.0, "angle step of the projections [deg]")
+    proj_min_line_fraction: float = _p(
+        0.4, 0.05, 1.0, "projection lines shorter (inside the image) than this fraction of "
+        "the level's smaller side are not used")
+    proj_border_px: int = _p(
+        4, 0, 20, "rows and columns next to the level's border that are not projected (image "
+        "border effects) [px of the level]")
+    proj_step_px: int = _p(
+        2, 1, 10, "half-width of the step filter on a projection profile [px of the level]")
+    proj_min_snr: float = _p(
+        5.0, 0.0, 100.0, "min step of a candidate pair's weaker border in its projection "
+        "profile over the robust spread (1.48 MAD) of the steps of all projections "
+        "(benchmark at 640×480: 4 gave 2 false and 2 more wrong detections, 4.5–6 none)")
+    proj_max_candidates: int = _p(3, 1, 20, "candidate pairs of the projection search refined")
+    proj_interior_ratio: float = _p(
+        0.2, 0.0, 2.0, "colour_interior_ratio of a projection pair: in the minus-blue channel "
+        "a far pipe's lit centre is nearer the floor's level than its dark rims, whose step "
+        "the borders measure (0.8 rejected 25 of the benchmark's correct far pipes at "
+        "640×480; 0.2 no more wrong)")
+    proj_refine_angle_deg: float = _p(
+        0.25, 0.05, 2.0, "strip refinement of each candidate border: projections of a strip "
+        "along it at full resolution, rotated in steps of this [deg] within "
+        "±proj_angle_step_deg")
+    proj_refine_step_px: float = _p(
+        3.0, 1.0, 20.0, "half-width of the step filter of the strip projection [px, scaled]")
+    proj_stations: int = _p(
+        12, 4, 100, "then the per-line measurement and tests: this many profiles across the "
+        "line, each averaged along its share of the line (faint borders on texture)")
+    proj_measure_search_px: float = _p(
+        1.5, 0.25, 10.0, "edge search half-width of that measurement [px, scaled]")
+    proj_smooth_px: int = _p(
+        2, 0, 10, "that measurement locates an edge on the gradient averaged over 2 × this "
+        "+ 1 px across the line [px, scaled] (soft, noisy borders)")
+    proj_edge_min_gradient: float = _p(
+        1.0, 0.0, 255.0, "edge_min_gradient of that measurement [DN/px] (the smoothed "
+        "gradient of a soft border)")
+    proj_inlier_tol_px: float = _p(
+        2.0, 0.1, 10.0, "inlier_tol_px of that measurement [px, scaled; not below "
+        "inlier_tol_px] (the edge points of a soft border scatter more)")
+    proj_interior_across: bool = _p(
+        True, None, None, "the interior test of a projection pair (proj_interior_ratio) takes "
+        "the band at 1/4, 1/2 and 3/4 of its width, not only its centre line: in the minus-blue "
+        "channel a far pipe's lit centre line is near the floor's level and growth patches "
+        "along it hide the pipe there (benchmark at 640×480, seed 1: 1 more correct far pipe, "
+        "nothing else changed)")
+    proj_max_outer_return: float = _p(
+        0.5, 0.0, 10.0, "a projection pair is rejected when, in the window beyond either border's "
+        "outer side window (side_window_px, as wide), the band profile returns more than this "
+        "fraction of the way from the level outside the border to the band's level inside it "
+        "(0.5: nearer the band's level): outside a pipe lies the floor, while a border paired "
+        "with the edge of a growth patch inside a pipe partly in view has the pipe again beyond "
+        "the patch (10 = off)")
+    proj_keep_strip_line: bool = _p(
+        True, None, None, "a projection border is also measured on the strip-refined line "
+        "itself (no refit), and that measurement is taken when it passes the per-line tests "
+        "with a larger support (the refit on proj_stations profiles of a faint border drifts "
+        "by 2-4 px; benchmark at 640×480, seed 1: 2 more correct far pipes, offset p95 0.78 → "
+        "0.69 px, no more wrong)")
+    # -- tracking
+    tracking: bool = _p(True, None, None, "search around the previous borders first")
+    track_roi_px: float = _p(24.0, 2.0, 200.0, "half-width of the band around a predicted border")
+    track_direct: bool = _p(
+        True, None, None, "tracking: first re-measure the predicted borders directly on the "
+        "image (no Canny/Hough); the band Hough runs only when that fails")
+    track_search_px: float = _p(10.0, 1.0, 100.0, "edge search half-width of the direct "
+                                "re-measurement around a predicted border [px]")
+    track_angle_deg: float = _p(6.0, 0.5, 90.0, "Hough angle window around a predicted border")
+    track_width_tolerance: float = _p(0.3, 0.0, 2.0, "max relative change of the width")
+    track_max_misses: int = _p(3, 0, 100, "frames without detection before the track is dropped")
+
+    def __post_init__(self) -> None:
+        for f in dataclasses.fields(self):
+            lo, hi = f.metadata["range"]
+            v = getattr(self, f.name)
+            if lo is None:
+                if not isinstance(v, (bool, np.bool_)):
+                    raise ValueError(f"{f.name} must be a bool, got {v!r}")
+                continue
+            vals = v if isinstance(v, tuple) else (v,)
+            for x in vals:
+                if not (isinstance(x, (int, float, np.integer, np.floating)) and math.isfinite(x)
+                        and lo <= x <= hi):
+                    raise ValueError(f"{f.name} = {v!r} outside [{lo}, {hi}]")
+            if isinstance(f.default, int) and not isinstance(f.default, bool):
+                if int(v) != v:
+                    raise ValueError(f"{f.name} must be an integer, got {v!r}")
+                object.__setattr__(self, f.name, int(v))
+        if self.side_window_px[0] >= self.side_window_px[1]:
+            raise ValueError("side_window_px must be (near, far) with near < far")
+        if self.min_width_px >= self.max_width_px:
+            raise ValueError("min_width_px must be < max_width_px")
+        if self.min_mean_intensity >= self.max_mean_intensity:
+            raise ValueError("min_mean_intensity must be < max_mean_intensity")
+
+    @classmethod
+    def field_ranges(cls) -> dict[str, tuple[float | None, float | None, str]]:
+        """``name → (min, max, description)`` (``None`` bounds for booleans)."""
+        return {
+            f.name: (f.metadata["range"][0], f.metadata["range"][1], f.metadata["doc"])
+            for f in dataclasses.fields(cls)
+        }
+
+    @classmethod
+    def from_params(cls, mapping: Mapping[str, Any], strict: bool = True) -> DetectorParams:
+        """Build from a ``name → value`` mapping (e.g. ROS parameters); missing names default.
+
+        Unknown names raise ``ValueError`` when ``strict`` (catches typos), else are ignored.
+        Lists are converted to tuples.
+        """
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = set(mapping) - names
+        if unknown and strict:
+            raise ValueError(f"unknown detector parameters: {sorted(unknown)}")
+        kw = {k: (tuple(v) if isinstance(v, list) else v) for k, v in mapping.items() if k in names}
+        return cls(**kw)
+
+    def as_params(self) -> dict[str, Any]:
+        """``name → value`` (tuples as lists), the inverse of :meth:`from_params`."""
+        return {
+            f.name: (list(getattr(self, f.name)) if isinstance(getattr(self, f.name), tuple)
+                     else getattr(self, f.name))
+            for f in dataclasses.fields(self)
+        }
+
+
+@dataclass(frozen=True)
+class Detection:
+    """Result of one image.
+
+    Attributes:
+        borders: (2, 2, 3) two points per border, normalized undistorted optical ``(x, y, 1)``;
+            ``None`` when no pipeline was detected.
+        confidence: in [0, 1] (0 when nothing detected).
+        borders_px: (2, 2, 2) the same points in (distorted) image pixels, or ``None``.
+        status: ``"detected"``, ``"tracked"`` (found in the tracking window), ``"single_border"``,
+            ``"no_pipe"``.
+        single_border: (2, 3) the one good border when ``status == "single_border"``.
+        lines_px: (2, 3) the border lines ``(a, b, c)`` in undistorted pixels, or ``None``.
+        n_candidates: Hough candidates examined (diagnostics).
+    """
+
+    borders: NDArray[np.float64] | None
+    confidence: float
+    borders_px: NDArray[np.float64] | None
+    status: str
+    single_border: NDArray[np.float64] | None = None
+    lines_px: NDArray[np.float64] | None = None
+    n_candidates: int = 0

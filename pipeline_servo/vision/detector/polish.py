@@ -1,0 +1,156 @@
+"""Polish of a chosen pair and the output :class:`Detection` (end of steps 4 and 6).
+
+:func:`polish` (``polish_borders``): on images narrower than ``pixel_scale_width`` the two
+borders are measured again on finely sampled profiles; :func:`strip_polish` (``strip_polish``,
+full search): each border re-located on projections of a strip along it
+(:func:`strip_refine`, which the projection search also uses) and measured again;
+:func:`make_detection` builds the result of a pair (polished), :func:`single_detection` the
+``"single_border"`` result.
+"""
+
+from __future__ import annotations
+
+import math
+
+import cv2
+import numpy as np
+
+from pipeline_servo.vision.camera import CameraModel
+from pipeline_servo.vision.detector.frame import Frame
+from pipeline_servo.vision.detector.lines import Line, chord, to_image_px
+from pipeline_servo.vision.detector.measure import Measured, measure_batch, measured_from
+from pipeline_servo.vision.detector.params import Detection
+
+
+def polish(fr: Frame, m1: Measured, m2: Measured, fast: bool = False
+           ) -> tuple[Measured, Measured]:
+    """The two borders measured once more with ``fine`` profiles (see ``polish_borders``).
+
+    Each is replaced by its fine measurement when that passes the per-line tests (the
+    far-window step, which the border passed within 1.5 px of here, is not measured
+    again); else it is kept as it is. ``fast`` (tracking): 3 samples along the line per
+    profile point, as :func:`measure_many`. On images at least ``pixel_scale_width``
+    wide: unchanged.
+    """
+    p = fr.params
+    if not p.polish_borders or fr.px_scale >= 1.0:
+        return m1, m2
+    along = (-1.0, 0.0, 1.0) if fast else (-2.0, -1.0, 0.0, 1.0, 2.0)
+    m = measure_batch(fr, [m1.line, m2.line], p.n_stations, p.refine_search_px, 3,
+                      along, fine=True)
+    if m is None or len(m["support"]) != 2 or np.any(m["n_inliers"] < 3):
+        return m1, m2
+    new = measured_from(fr, m)
+    out = [n if n.ok else o for o, n in zip((m1, m2), new, strict=True)]
+    return out[0], out[1]
+
+
+def strip_polish(fr: Frame, m1: Measured, m2: Measured) -> tuple[Measured, Measured]:
+    """The borders of a full-search pair re-located on strip projections (``strip_polish``).
+
+    Each border is refined by :func:`strip_refine` (rotations within
+    ``±strip_polish_angle_deg``, shifts within ``±strip_polish_shift_px``, the step of its
+    sign), then measured again (:func:`measure_many`); it is replaced when that
+    measurement passes the per-line tests with a larger support. A Hough line refined into
+    a line that follows the border along part of its length and leaves it elsewhere
+    (interior detail, a field joint where the pipe's step vanishes) is tilted by a few
+    degrees; the strip projection along the whole border finds the straight line.
+    """
+    p = fr.params
+    if not p.strip_polish:
+        return m1, m2
+    refined = [strip_refine(fr, m.line, math.copysign(1.0, m.step),
+                            p.strip_polish_shift_px * fr.px_scale / 2.0,
+                            angle_deg=p.strip_polish_angle_deg)
+               for m in (m1, m2)]
+    lines = [lr for lr in refined if lr is not None]
+    m = measure_batch(fr, lines, p.n_stations, p.refine_search_px, 3,
+                      (-2.0, -1.0, 0.0, 1.0, 2.0), far_step=True) if lines else None
+    if m is None or len(m["support"]) != len(lines) or np.any(m["n_inliers"] < 3):
+        return m1, m2
+    new = iter(measured_from(fr, m))
+    out = [(next(new) if lr is not None else old) for old, lr in zip((m1, m2), refined,
+                                                                      strict=True)]
+    out = [n if n.ok and n.support > o.support else o
+           for o, n in zip((m1, m2), out, strict=True)]
+    return out[0], out[1]
+
+
+def strip_refine(fr: Frame, ln: Line, sign: float, level_scale: float,
+                 angle_deg: float | None = None) -> Line | None:
+    """Refine a coarse border by projections of a strip along it (full resolution).
+
+    The line is rotated about its chord's midpoint by ``±proj_angle_step_deg`` (or
+    ``±angle_deg``) in steps of ``proj_refine_angle_deg`` and shifted by ``±2`` level px
+    (``±2 level_scale`` full-resolution px); for each rotation the strip
+    is averaged along the line and the step filter (half-width ``proj_refine_step_px``)
+    applied across it; the largest step of the expected sign ``sign`` (along the normal),
+    refined by parabolas in offset and angle, gives the line. A blurred, noisy border
+    is located by its projection to a fraction of a pixel, and its angle to a fraction
+    of a degree, where edge points of single profiles scatter over pixels.
+    """
+    p = fr.params
+    seg = chord(fr.camera, ln, margin=0.0)
+    if seg is None:
+        return None
+    mid = seg.mean(axis=0)
+    half_len = 0.5 * float(np.hypot(*(seg[1] - seg[0])))
+    h = max(1, round(p.proj_refine_step_px * fr.px_scale))
+    R = math.ceil(2.0 * level_scale) + h
+    offs = np.arange(-R, R + 1, dtype=float)
+    t = np.arange(-half_len, half_len + 1e-9, max(1.0, 2.0 * fr.px_scale))
+    span = p.proj_angle_step_deg if angle_deg is None else angle_deg
+    n_d = max(1, round(span / p.proj_refine_angle_deg))
+    dd = np.radians(p.proj_refine_angle_deg) * np.arange(-n_d, n_d + 1)
+    a0 = math.atan2(ln[1], ln[0])
+    nrm = np.stack([np.cos(a0 + dd), np.sin(a0 + dd)], axis=1)  # (A, 2)
+    wdir = np.stack([-nrm[:, 1], nrm[:, 0]], axis=1)
+    pts = (mid[None, None, None, :] + offs[None, :, None, None] * nrm[:, None, None, :]
+           + t[None, None, :, None] * wdir[:, None, None, :])  # (A, O, T, 2)
+    Pi = to_image_px(fr.camera, fr.distorted, pts).astype(np.float32).reshape(len(dd), -1, 2)
+    v = cv2.remap(fr.image_f, Pi, None, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
+                  borderValue=float("nan")).reshape(len(dd), offs.size, t.size)
+    inside = np.isfinite(v).all(axis=1)  # (A, T): whole strip across in the image
+    n_in = inside.sum(axis=1)
+    if int(n_in.min()) < 8:
+        return None
+    prof = np.where(inside[:, None, :], v, 0.0).sum(axis=2) / n_in[:, None]  # (A, O)
+    c = np.concatenate([np.zeros((len(dd), 1)), np.cumsum(prof, axis=1)], axis=1)
+    k = np.arange(h, offs.size - h + 1)  # step between samples k − 1 and k
+    S = sign * (c[:, k + h] - 2.0 * c[:, k] + c[:, k - h]) / h
+    ia, ik = np.unravel_index(int(np.argmax(S)), S.shape)
+    if S[ia, ik] <= 0:
+        return None
+
+    def vertex(y0: float, y1: float, y2: float) -> float:
+        den = y0 - 2.0 * y1 + y2
+        return float(np.clip(0.5 * (y0 - y2) / den, -0.5, 0.5)) if den < -1e-12 else 0.0
+
+    do = vertex(S[ia, ik - 1], S[ia, ik], S[ia, ik + 1]) if 0 < ik < S.shape[1] - 1 else 0.0
+    da = vertex(S[ia - 1, ik], S[ia, ik], S[ia + 1, ik]) if 0 < ia < len(dd) - 1 else 0.0
+    o = offs[k[ik]] - 0.5 + do
+    ang = a0 + dd[ia] + da * (dd[1] - dd[0] if len(dd) > 1 else 0.0)
+    n = np.array([math.cos(ang), math.sin(ang)])
+    return np.array([n[0], n[1], -float(n @ (mid + o * np.array([math.cos(a0 + dd[ia]),
+                                                                  math.sin(a0 + dd[ia])])))])
+
+
+def make_detection(fr: Frame, m1: Measured, m2: Measured, conf: float, status: str,
+                   n_cand: int) -> Detection:
+    """The :class:`Detection` of the pair ``(m1, m2)``, its borders polished first."""
+    m1, m2 = polish(fr, m1, m2, fast=status == "tracked")
+    cam = fr.camera
+    ends = np.stack([m1.ends, m2.ends])  # (2, 2, 2) undistorted px
+    xy = np.stack([(ends[..., 0] - cam.cx) / cam.fx, (ends[..., 1] - cam.cy) / cam.fy], -1)
+    borders = np.concatenate([xy, np.ones((2, 2, 1))], axis=2)
+    px = to_image_px(fr.camera, fr.distorted, ends)
+    return Detection(borders=borders, confidence=conf, borders_px=px, status=status,
+                     lines_px=np.stack([m1.line, m2.line]), n_candidates=n_cand)
+
+
+def single_detection(camera: CameraModel, m: Measured, n_cand: int) -> Detection:
+    """The ``"single_border"`` result: one good border ``m`` and no pair."""
+    xy = np.column_stack([(m.ends[:, 0] - camera.cx) / camera.fx,
+                          (m.ends[:, 1] - camera.cy) / camera.fy])
+    return Detection(None, 0.0, None, "single_border",
+                     single_border=np.column_stack([xy, np.ones(2)]), n_candidates=n_cand)

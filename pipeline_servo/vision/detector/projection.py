@@ -1,0 +1,206 @@
+"""Projection search: the fallback when the Canny/Hough searches find no pair (step 7).
+
+A thin, faint pipe on a textured floor gives no Canny edge chain. :func:`radon` projects the
+``proj_weights`` channel's coarse pyramid level along lines (:func:`radon_geometry`, cached per
+image size), :func:`projection_pairs` finds pairs of opposite steps in the projections,
+:func:`detect_projection` refines the best candidates border by border on strip projections
+(:func:`~.polish.strip_refine`), measures them (:func:`measure_projected`) and pairs them
+with :func:`~.pairing.best_pair` (``projected=True``).
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from typing import Any
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from pipeline_servo.vision.detector.frame import Frame
+from pipeline_servo.vision.detector.lines import Line, chord, undistort_line
+from pipeline_servo.vision.detector.measure import Measured, measure_batch, measured_from
+from pipeline_servo.vision.detector.pairing import best_pair
+from pipeline_servo.vision.detector.params import Detection
+from pipeline_servo.vision.detector.polish import make_detection, strip_refine
+
+
+@functools.lru_cache(maxsize=8)
+def radon_geometry(
+    H: int, W: int, step_deg: float, border: int, min_fraction: float
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """Geometry of the projections of an ``H × W`` image (see :func:`radon`).
+
+    Returns ``(phis (A,), mats (A, 2, 3), counts (A, D))``: the angles, the ``warpAffine``
+    matrices and the lengths of the lines inside the image (without ``border`` px along its
+    edges; 0 for lines shorter than ``min_fraction`` of the smaller side), read-only.
+    """
+    D = math.ceil(math.hypot(H, W)) + 2
+    cx, cy, dc = (W - 1) / 2.0, (H - 1) / 2.0, (D - 1) / 2.0
+    phis = np.radians(np.arange(0.0, 180.0, step_deg))
+    ones = np.zeros((H, W), np.float32)
+    ones[border:H - border, border:W - border] = 1.0
+    mats = np.empty((len(phis), 2, 3))
+    counts = np.zeros((len(phis), D))
+    for i, ph in enumerate(phis):
+        co, si = math.cos(ph), math.sin(ph)
+        mats[i] = [[co, si, dc - co * cx - si * cy], [-si, co, dc + si * cx - co * cy]]
+        r = cv2.warpAffine(ones, mats[i], (D, D), flags=cv2.INTER_LINEAR,
+                           borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        n = cv2.reduce(r, 0, cv2.REDUCE_SUM, dtype=cv2.CV_32F)[0]
+        counts[i] = np.where(n >= min_fraction * min(H, W), n, 0.0)
+    for a in (phis, mats, counts):
+        a.flags.writeable = False
+    return phis, mats, counts
+
+
+def radon(fr: Frame) -> tuple[NDArray[np.float64], NDArray[np.float64], int, tuple[float, float]]:
+    """Projection profiles of the current channel's coarse level: ``(phis, P, level, (h, w))``.
+
+    ``P[i, j]``: mean of the level image along the line ``cos φ_i (x − c_x) + sin φ_i
+    (y − c_y) = j − (D − 1)/2`` (``c`` the level's centre, ``D`` its diagonal + 2), ``nan``
+    where the line inside the image is shorter than ``proj_min_line_fraction`` of the
+    smaller side. One ``warpAffine`` of (image, ones) per angle, columns summed.
+    """
+    p = fr.params
+    img = fr.small
+    level = 1
+    while img.shape[1] > 1.5 * p.proj_width_px:
+        img = cv2.pyrDown(img)
+        level += 1
+    f = img.astype(np.float32)
+    H, W = f.shape
+    b = p.proj_border_px
+    if b > 0:
+        f[:b], f[H - b:], f[:, :b], f[:, W - b:] = 0.0, 0.0, 0.0, 0.0
+    phis, mats, counts = radon_geometry(H, W, p.proj_angle_step_deg, b,
+                                        p.proj_min_line_fraction)
+    D = counts.shape[1]
+    sums = np.empty(counts.shape, np.float32)
+    for i in range(len(phis)):
+        r = cv2.warpAffine(f, mats[i], (D, D), flags=cv2.INTER_LINEAR,
+                           borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        cv2.reduce(r, 0, cv2.REDUCE_SUM, dst=sums[i:i + 1], dtype=cv2.CV_32F)
+    ok = counts > 0
+    P = np.where(ok, sums / np.where(ok, counts, 1.0), np.nan)
+    return phis, P, level, (H, W)
+
+
+def projection_pairs(
+    fr: Frame, phis: NDArray[np.float64], P: NDArray[np.float64], H: int, W: int
+) -> list[tuple[float, int, float, float, float]]:
+    """Candidate pairs ``(snr, angle index, ρ1, ρ2, sign of the step at ρ1)``, best first.
+
+    ``ρ`` in level px from the level's centre.
+
+    Step filter ``S(j) = mean P[j, j + s) − mean P[j − s, j)`` (``s = proj_step_px``); its
+    local extrema beyond ``proj_min_snr`` robust spreads pair up when they have opposite
+    signs (one border darkens, the other brightens: the pipe differs from the floor on
+    both sides), a width in ``[min_width_px, max_width_px]`` (scaled to the level) and no
+    step inside the band as strong as the weaker border.
+    """
+    p = fr.params
+    s = p.proj_step_px
+    n_a, n = P.shape
+    fin = np.isfinite(P)
+    cs = np.concatenate([np.zeros((n_a, 1)), np.cumsum(np.where(fin, P, 0.0), axis=1)], 1)
+    cn = np.concatenate([np.zeros((n_a, 1)), np.cumsum(fin, axis=1)], 1)
+    j = np.arange(s, n - s + 1)
+    okj = ((cn[:, j + s] - cn[:, j]) == s) & ((cn[:, j] - cn[:, j - s]) == s)
+    S = np.where(okj, (cs[:, j + s] - 2.0 * cs[:, j] + cs[:, j - s]) / s, 0.0)
+    A = np.abs(S)
+    if int(okj.sum()) < 20:
+        return []
+    sigma = 1.4826 * float(np.median(A[okj])) + 1e-6
+    thr = p.proj_min_snr * sigma
+    scale = fr.camera.width / W
+    w_lo, w_hi = p.min_width_px / scale, min(p.max_width_px / scale, float(min(H, W)))
+    rho = j - 0.5 - (n - 1) / 2.0
+    ext = np.zeros_like(okj)
+    ext[:, 1:-1] = (A[:, 1:-1] >= thr) & (A[:, 1:-1] >= A[:, :-2]) & (A[:, 1:-1] > A[:, 2:])
+    out = []
+    for i in np.nonzero(ext.sum(axis=1) >= 2)[0]:
+        ks = np.nonzero(ext[i])[0]
+        for a in range(len(ks)):
+            for b in range(a + 1, len(ks)):
+                ka, kb = ks[a], ks[b]
+                wd = rho[kb] - rho[ka]
+                if wd > w_hi:
+                    break
+                if wd < w_lo or S[i, ka] * S[i, kb] >= 0:
+                    continue
+                weak = min(A[i, ka], A[i, kb])
+                lo, hi = ka + 2 * s, kb - 2 * s
+                if hi > lo and float(A[i, lo:hi].max()) >= weak:
+                    continue
+                out.append((weak / sigma, int(i), float(rho[ka]), float(rho[kb]),
+                            float(np.sign(S[i, ka]))))
+    out.sort(key=lambda t: -t[0])
+    return out
+
+
+def detect_projection(fr: Frame) -> Detection | None:
+    """Projection search on the current channel (see the module docstring, step 7)."""
+    p = fr.params
+    phis, P, level, (H, W) = radon(fr)
+    cands = projection_pairs(fr, phis, P, H, W)
+    step = p.proj_angle_step_deg
+    chosen: list[tuple[float, int, float, float, float]] = []
+    for c in cands:
+        if any(min(abs(c[1] - k[1]), len(phis) - abs(c[1] - k[1])) * step < 4.0 * step
+               and abs(c[2] - k[2]) < 3 and abs(c[3] - k[3]) < 3 for k in chosen):
+            continue
+        chosen.append(c)
+        if len(chosen) >= p.proj_max_candidates:
+            break
+    sc = 2.0**level
+    off = (sc - 1.0) / 2.0
+    cx, cy = (W - 1) / 2.0, (H - 1) / 2.0
+    for _, i, r1, r2, sg1 in chosen:
+        co, si = math.cos(phis[i]), math.sin(phis[i])
+        ms = []
+        for r, sg in ((r1, sg1), (r2, -sg1)):
+            l0 = np.array([co, si, -(sc * (r + co * cx + si * cy) + off * (co + si))])
+            lu = undistort_line(fr.camera, fr.distorted, l0)
+            if float(lu[:2] @ l0[:2]) < 0:
+                lu = -lu
+            lr = strip_refine(fr, lu, sg, sc)
+            ms.append(None if lr is None else measure_projected(fr, lr))
+        if any(m is None or not m.ok for m in ms):
+            fr.count("projection_line_failed")
+            continue
+        pair = best_pair(fr, [m for m in ms if m is not None], None, projected=True)
+        if pair is None:
+            fr.count("projection_pair_failed")
+            continue
+        return make_detection(fr, pair[0], pair[1], pair[2], "detected", len(chosen))
+    return None
+
+
+def measure_projected(fr: Frame, ln: Line) -> Measured | None:
+    """Measure a strip-refined projection candidate and run the per-line tests.
+
+    ``proj_stations`` profiles, each averaged along its share of the line, the edge
+    located on the smoothed gradient (:func:`measure_batch`).
+    """
+    p = fr.params
+    seg = chord(fr.camera, ln, margin=0.0)
+    if seg is None:
+        return None
+    half = 0.5 * float(np.hypot(*(seg[1] - seg[0]))) / p.proj_stations
+    along = tuple(np.linspace(-half, half, max(3, int(half) + 1)))
+    sc = fr.px_scale
+    smooth = max(1, round(p.proj_smooth_px * sc)) if p.proj_smooth_px else 0
+    kw: dict[str, Any] = dict(far_step=True, smooth=smooth,
+                              min_gradient=p.proj_edge_min_gradient,
+                              inlier_tol=max(p.proj_inlier_tol_px * sc, p.inlier_tol_px))
+    best: Measured | None = None
+    for refit in (True, False) if p.proj_keep_strip_line else (True,):
+        m = measure_batch(fr, [ln], p.proj_stations, p.proj_measure_search_px * sc, 3,
+                          along, refit=refit, **kw)
+        out = measured_from(fr, m) if m is not None else []
+        if out and (best is None or (out[0].ok and (not best.ok
+                                                    or out[0].support > best.support))):
+            best = out[0]
+    return best
