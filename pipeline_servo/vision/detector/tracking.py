@@ -42,7 +42,7 @@ class Track:
 
 
 def predict(prev: NDArray[np.float64], cur: NDArray[np.float64], cu: float, cv: float
-             ) -> NDArray[np.float64]:
+            ) -> NDArray[np.float64]:
     """Constant-velocity extrapolation of two borders in (normal angle, distance to ``(cu, cv)``).
 
     Each current border is matched to the previous border with the closer distance at the
