@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from pipeline_servo.geometry import R_BODY_FROM_OPTICAL_DOWN, euler_to_R
-from pipeline_servo.vision.camera import CameraModel, CameraModelError
+from pipeline_servo.vision.camera import CameraModel, CameraModelError, box_interval
 
 DISTORTIONS = [
     (0.0, 0.0, 0.0, 0.0, 0.0),
@@ -112,3 +112,22 @@ def test_pixel_grid_matches_normalize():
     g = cam.pixel_grid_normalized(4)
     assert g.shape == (120, 160, 2)
     np.testing.assert_allclose(g[10, 20], cam.normalize([[20 * 4 + 1.5, 10 * 4 + 1.5]])[0, :2])
+
+
+@pytest.mark.parametrize(
+    ("axes", "expected"),
+    [
+        # the diagonal (0, 0) + λ (1, 1) through the box [1, 3] × [2, 5]: λ ∈ [2, 3]
+        (((0.0, 1.0, 1.0, 3.0), (0.0, 1.0, 2.0, 5.0)), (2.0, 3.0)),
+        # backwards along x: q = 4 − 2λ in [1, 3] → λ ∈ [0.5, 1.5]
+        (((4.0, -2.0, 1.0, 3.0),), (0.5, 1.5)),
+        # a horizontal line inside the y range: only x bounds the interval
+        (((0.0, 1.0, -1.0, 1.0), (0.5, 0.0, 0.0, 1.0)), (-1.0, 1.0)),
+        # a horizontal line outside the y range misses the box
+        (((0.0, 1.0, -1.0, 1.0), (2.0, 0.0, 0.0, 1.0)), None),
+        # disjoint ranges: an empty interval, hi ≤ lo
+        (((0.0, 1.0, 0.0, 1.0), (0.0, 1.0, 2.0, 3.0)), (2.0, 1.0)),
+    ],
+)
+def test_box_interval_is_liang_barsky(axes, expected):
+    assert box_interval(axes) == expected

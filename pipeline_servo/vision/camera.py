@@ -45,6 +45,27 @@ Normalized = NDArray[np.float64]
 """Shape (N, 3): undistorted normalized optical coordinates ``(x, y, 1)``."""
 
 
+def box_interval(
+    axes: Sequence[tuple[float, float, float, float]],
+) -> tuple[float, float] | None:
+    """Parameter interval ``[lo, hi]`` of a line ``q(λ) = q0 + λ dq`` inside a box (Liang–Barsky).
+
+    ``axes``: one ``(q0, dq, q_min, q_max)`` per coordinate of the box. A coordinate along which
+    the line does not move (``|dq| < 1e-12``) only checks ``q_min ≤ q0 ≤ q_max``. Returns
+    ``None`` when the line misses the box; the interval may be empty (``hi ≤ lo``) or unbounded
+    (no axes), which the caller tests.
+    """
+    lo, hi = -math.inf, math.inf
+    for q0, dq, bmin, bmax in axes:
+        if abs(dq) < 1e-12:
+            if not bmin <= q0 <= bmax:
+                return None
+            continue
+        t1, t2 = (bmin - q0) / dq, (bmax - q0) / dq
+        lo, hi = max(lo, min(t1, t2)), min(hi, max(t1, t2))
+    return lo, hi
+
+
 class CameraModelError(ValueError):
     """Invalid camera parameters or points that cannot be projected (behind the camera)."""
 

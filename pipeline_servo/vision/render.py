@@ -46,7 +46,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from pipeline_servo.geometry import E2, GeometryError, Mat3, Vec3, as_vec3
 from pipeline_servo.sim.pipe_geometry import Pipeline, Silhouette, silhouette
-from pipeline_servo.vision.camera import CameraModel
+from pipeline_servo.vision.camera import CameraModel, box_interval
 from pipeline_servo.vision.image_codec import decode_compressed, encode_compressed
 
 FloorKind = Literal["sand", "gravel", "tiles"]
@@ -511,17 +511,13 @@ class Renderer:
         w = np.array([-nrm[1], nrm[0]])
         if not self._distorted:
             # Liang-Barsky in pixels: u = cx + fx x, v = cy + fy y along p0 + lam w
-            lo, hi = -np.inf, np.inf
-            for q0, dq, bmin, bmax in (
+            span = box_interval((
                 (cam.cx + cam.fx * p0[0], cam.fx * w[0], -0.5 + inset, cam.width - 0.5 - inset),
                 (cam.cy + cam.fy * p0[1], cam.fy * w[1], -0.5 + inset, cam.height - 0.5 - inset),
-            ):
-                if abs(dq) < 1e-12:
-                    if not bmin <= q0 <= bmax:
-                        return None
-                    continue
-                t1, t2 = (bmin - q0) / dq, (bmax - q0) / dq
-                lo, hi = max(lo, min(t1, t2)), min(hi, max(t1, t2))
+            ))
+            if span is None:
+                return None
+            lo, hi = span
             # the pipe's half of the line: other . (p0 + lam w, 1) >= 0
             g0 = float(other[:2] @ p0 + other[2])
             g1 = float(other[:2] @ w)

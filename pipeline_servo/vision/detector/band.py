@@ -71,6 +71,13 @@ def band_profile(
     return u, prof, width
 
 
+def _level(P: NDArray[np.float64], x: NDArray[np.float64], fin: NDArray[np.bool_],
+           a: float, z: float) -> float:
+    """Median of the band profile ``P`` (finite samples ``fin``) over ``a ≤ x ≤ z`` [px], or NaN."""
+    v = P[(x >= a) & (x <= z) & fin]
+    return float(np.median(v)) if v.size else math.nan
+
+
 def band_tests(
     fr: Frame, m1: Measured, m2: Measured
 ) -> tuple[float, float, float, float, float, float]:
@@ -135,14 +142,10 @@ def band_tests(
     near = max(1.5, 0.5 * dx)
     b = [A[np.abs(x - x0) <= near].max(initial=0.0) for x0 in (0.0, W)]
 
-    def level(a: float, z: float) -> float:
-        v = P[(x >= a) & (x <= z) & fin]
-        return float(np.median(v)) if v.size else math.nan
-
     steps, over = [], 0.0
     for x0, s_in in ((0.0, 1.0), (W, -1.0)):
-        l_in = level(*sorted((x0 + s_in * n_px, x0 + s_in * f_px)))
-        l_out = level(*sorted((x0 - s_in * n_px, x0 - s_in * f_px)))
+        l_in = _level(P, x, fin, *sorted((x0 + s_in * n_px, x0 + s_in * f_px)))
+        l_out = _level(P, x, fin, *sorted((x0 - s_in * n_px, x0 - s_in * f_px)))
         vz = P[(np.abs(x - x0) <= n_px) & fin]
         if not (math.isfinite(l_in) and math.isfinite(l_out)) or vz.size == 0:
             continue
@@ -193,15 +196,11 @@ def outer_return(fr: Frame, m1: Measured, m2: Measured) -> float:
     x = u * W
     fin = np.isfinite(P)
 
-    def level(a: float, z: float) -> float:
-        v = P[(x >= a) & (x <= z) & fin]
-        return float(np.median(v)) if v.size else math.nan
-
     worst = -math.inf
     for x0, s_in in ((0.0, 1.0), (W, -1.0)):
-        l_in = level(*sorted((x0 + s_in * n_px, x0 + s_in * f_px)))
-        l_out = level(*sorted((x0 - s_in * n_px, x0 - s_in * f_px)))
-        l_far = level(*sorted((x0 - s_in * f_px, x0 - s_in * reach)))
+        l_in = _level(P, x, fin, *sorted((x0 + s_in * n_px, x0 + s_in * f_px)))
+        l_out = _level(P, x, fin, *sorted((x0 - s_in * n_px, x0 - s_in * f_px)))
+        l_far = _level(P, x, fin, *sorted((x0 - s_in * f_px, x0 - s_in * reach)))
         st = l_in - l_out
         if not (math.isfinite(st) and math.isfinite(l_far)) or abs(st) < 1e-6:
             continue

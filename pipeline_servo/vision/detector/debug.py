@@ -23,8 +23,6 @@ def draw_debug(image: NDArray[np.uint8], detection: Detection,
     red = (0, 0, 255)
     if detection.borders_px is not None:
         for seg in detection.borders_px:
-            if camera is not None and detection.borders is not None:
-                pass
             p0 = tuple(round(v) for v in seg[0])
             p1 = tuple(round(v) for v in seg[1])
             cv2.line(out, p0, p1, red, 2, cv2.LINE_AA)

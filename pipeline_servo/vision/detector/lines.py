@@ -14,7 +14,7 @@ import math
 import numpy as np
 from numpy.typing import NDArray
 
-from pipeline_servo.vision.camera import CameraModel
+from pipeline_servo.vision.camera import CameraModel, box_interval
 
 Line = NDArray[np.float64]
 """Shape (3,): ``(a, b, c)``, ``a² + b² = 1``, undistorted pixel coordinates."""
@@ -44,17 +44,13 @@ def chord(camera: CameraModel, l: Line, margin: float) -> NDArray[np.float64] | 
     a, b, c = l
     p0 = -c * np.array([a, b])
     w = np.array([-b, a])
-    lo, hi = -np.inf, np.inf
-    for q0, dq, bmin, bmax in (
+    span = box_interval((
         (p0[0], w[0], margin, camera.width - 1 - margin),
         (p0[1], w[1], margin, camera.height - 1 - margin),
-    ):
-        if abs(dq) < 1e-12:
-            if not bmin <= q0 <= bmax:
-                return None
-            continue
-        t1, t2 = (bmin - q0) / dq, (bmax - q0) / dq
-        lo, hi = max(lo, min(t1, t2)), min(hi, max(t1, t2))
+    ))
+    if span is None:
+        return None
+    lo, hi = span
     if not hi > lo:
         return None
     return np.array([p0 + lo * w, p0 + hi * w])

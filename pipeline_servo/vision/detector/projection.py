@@ -88,7 +88,7 @@ def radon(fr: Frame) -> tuple[NDArray[np.float64], NDArray[np.float64], int, tup
 
 
 def projection_pairs(
-    fr: Frame, phis: NDArray[np.float64], P: NDArray[np.float64], H: int, W: int
+    fr: Frame, P: NDArray[np.float64], H: int, W: int
 ) -> list[tuple[float, int, float, float, float]]:
     """Candidate pairs ``(snr, angle index, ρ1, ρ2, sign of the step at ρ1)``, best first.
 
@@ -144,7 +144,7 @@ def detect_projection(fr: Frame) -> Detection | None:
     """Projection search on the current channel (see the module docstring, step 7)."""
     p = fr.params
     phis, P, level, (H, W) = radon(fr)
-    cands = projection_pairs(fr, phis, P, H, W)
+    cands = projection_pairs(fr, P, H, W)
     step = p.proj_angle_step_deg
     chosen: list[tuple[float, int, float, float, float]] = []
     for c in cands:

@@ -106,8 +106,7 @@ def detect_tracked(fr: Frame, gray: NDArray[np.uint8], tr: Track) -> Detection |
     seeds: list[Line] = []
     n_cand = 0
     # search around the constant-velocity prediction (or the last borders without one)
-    targets = tr.lines if tr.predicted is None else tr.predicted
-    for lp in targets:
+    for lp in refs:
         seg = chord(fr.camera, lp, margin=0.0)
         if seg is None:
             continue
