@@ -23,6 +23,7 @@ from pipeline_servo.vision.detector import (
     UnusableImageError,
     draw_debug,
 )
+from pipeline_servo.vision.detector.projection import detect_projection
 from pipeline_servo.vision.render import Renderer, SceneParams
 
 CAM = CameraModel.default()
@@ -630,10 +631,10 @@ def test_projection_search_invents_no_pipe_on_no_pipe_frames():
                 res = r.render(*_pose(h, y, 0.05, -0.05, yaw), stamp_s=0.1 * k)
                 assert not res.truth.in_view
                 det = LineDetector(DetectorParams(tracking=False), CAM)
-                det._check(res.image)  # the input checks also prepare the first pyramid level
-                det._grey_small = det._small
-                det._use(det._use_colour(res.image), "colour")
-                assert det._detect_projection() is None, (floor, turb, k)
+                _, grey_small = det._check(res.image)
+                fr = det._frame_of(det._use_colour(res.image, det.params.proj_weights),
+                                   "colour", grey_small)
+                assert detect_projection(fr) is None, (floor, turb, k)
 
 
 def test_polished_borders_are_closer_to_the_rim_at_320x240():

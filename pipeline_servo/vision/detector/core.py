@@ -4,7 +4,7 @@
 borders (:func:`~.tracking.detect_tracked`), else the full search :func:`detect_full` on
 the grey channel, on the colour-opponent channel (colour fallback) and finally the projection
 search (:func:`~.projection.detect_projection`); it updates the track (step 8). Each
-search runs on a :class:`~.frame.Frame` of its channel (:meth:`LineDetector._use`).
+search runs on a :class:`~.frame.Frame` of its channel (:meth:`LineDetector._frame_of`).
 """
 
 from __future__ import annotations
@@ -84,7 +84,6 @@ class LineDetector:
         self.camera = camera if camera is not None else CameraModel.default()
         self._track: Track | None = None
         self._colour: ColourOpponent | None = None  # the frame's, see detect
-        self._frame: Frame | None = None  # the channel searched (_use)
         cam = self.camera
         self._distorted = cam.has_distortion
         ref = self.params.pixel_scale_width
@@ -104,9 +103,8 @@ class LineDetector:
             DetectorInputError: wrong dtype/shape, zero size, size different from the camera's.
             UnusableImageError: black, saturated, constant or pure-noise image (tracker reset).
         """
-        gray = self._check(image)
+        gray, grey_small = self._check(image)
         p = self.params
-        self._grey_small = self._small
         colour = (image[:, :, :3] if p.colour_fallback and image.ndim == 3
                   and image.shape[2] in (3, 4) else None)
         # for colour_steps_consistent (converted when needed)
@@ -116,25 +114,26 @@ class LineDetector:
         if p.tracking and self._track is not None:
             channel = self._track.channel if colour is not None else "grey"
             work = gray if channel == "grey" else self._use_colour(colour)
-            fr = self._use(work, channel)
+            fr = self._frame_of(work, channel, grey_small)
             det = detect_tracked(fr, work, self._track)
             if det is not None:
                 self._count("tracked")
         if det is None:
             channel = "grey"
-            fr = self._use(gray, channel)
+            fr = self._frame_of(gray, channel, grey_small)
             det = detect_full(fr, gray)
             if det.borders is None and colour is not None:
                 work = self._use_colour(colour)
-                fr = self._use(work, "colour")
+                fr = self._frame_of(work, "colour", grey_small)
                 det_c = detect_full(fr, work)
                 if det_c.borders is not None:
                     det, channel = det_c, "colour"
                     self._count("colour")
             if (det.borders is None and p.projection_search and colour is not None
                     and self.camera.width >= p.proj_min_image_width):
-                self._use(self._use_colour(colour, p.proj_weights), "colour")
-                det_p = self._detect_projection()
+                fr = self._frame_of(self._use_colour(colour, p.proj_weights), "colour",
+                                    grey_small)
+                det_p = detect_projection(fr)
                 if det_p is not None:
                     det, channel = det_p, "colour"
                     self._count("projection")
@@ -160,21 +159,26 @@ class LineDetector:
         """:func:`~.frame.colour_channel` with these parameters."""
         return colour_channel(colour, self.params, weights)
 
-    def _use(self, work: NDArray[np.uint8], channel: str) -> Frame:
-        """Make ``work`` the image that edges and profiles are computed on (its :class:`Frame`)."""
+    def _frame_of(self, work: NDArray[np.uint8], channel: str,
+                  grey_small: NDArray[np.uint8]) -> Frame:
+        """The :class:`Frame` of channel ``work``: the image edges and profiles are computed on.
+
+        ``grey_small``: the grey image's first pyramid level (:meth:`_check` made it), reused
+        for the grey channel.
+        """
         image_f = work.astype(np.float32)  # profiles are sampled from this
-        self._small = self._grey_small if channel == "grey" else cv2.pyrDown(work)
-        self._frame = Frame(
+        small = grey_small if channel == "grey" else cv2.pyrDown(work)
+        return Frame(
             params=self.params, camera=self.camera, distorted=self._distorted,
-            px_scale=self._px_scale, image_f=image_f, small=self._small,
+            px_scale=self._px_scale, image_f=image_f, small=small,
             polarity=0 if channel == "grey" else self.params.colour_polarity,
             colour=self._colour, count=self._count)
-        return self._frame
 
     def _count(self, key: str) -> None:
         self.counters[key] = self.counters.get(key, 0) + 1
 
-    def _check(self, image: Any) -> NDArray[np.uint8]:
+    def _check(self, image: Any) -> tuple[NDArray[np.uint8], NDArray[np.uint8]]:
+        """The grey image and its first pyramid level, or the documented input errors."""
         cam, p = self.camera, self.params
         if not isinstance(image, np.ndarray):
             raise DetectorInputError(f"image must be a numpy array, got {type(image).__name__}",
@@ -207,8 +211,7 @@ class LineDetector:
         elif s < p.min_std_intensity:
             reason = "constant"
         else:
-            small = cv2.pyrDown(gray)
-            self._small = small  # reused as the first pyramid level
+            small = cv2.pyrDown(gray)  # reused as the first pyramid level
             s2 = float(cv2.meanStdDev(small)[1][0, 0])
             if (s2 * s2) / (s * s) < p.min_structure_ratio:
                 reason = "noise"
@@ -217,10 +220,4 @@ class LineDetector:
             self._count("unusable_" + reason)
             raise UnusableImageError(
                 f"unusable image ({reason}: mean {m:.1f}, std {s:.1f})", reason)
-        return gray
-
-    # ------------------------------------------------------------------ searches
-    def _detect_projection(self) -> Detection | None:
-        """Projection search on the current channel (:func:`.projection.detect_projection`)."""
-        assert self._frame is not None
-        return detect_projection(self._frame)
+        return gray, small
