@@ -449,7 +449,7 @@ def test_band_tests_keep_the_pipes(fixed_results, gravel_moderate_frames):
 
 
 def _bench_frames(ks, cam, n=1500, seed=1):
-    """Frames ``ks`` of the detector benchmark's grid (``sample_frames(n)``, seed 1), rendered."""
+    """Frames ``ks`` of the detector benchmark's grid (``sample_frames(n)``, ``seed``), rendered."""
     from pipeline_servo.tools import bench_detector as bench
 
     frames = bench.sample_frames(n, np.random.default_rng(seed))
@@ -530,15 +530,19 @@ def test_a_border_is_not_paired_with_its_shadow_edge():
     # the visible border paired with the soft edge of the pipe's shadow on the floor
     frames = _bench_frames((206, 1301), CAM)
     assert all(res.truth.in_view for res in frames)
-    _assert_no_wrong_but_without(frames, CAM, {"pair_min_sharpness": 0.0}, 2)
+    # (grey_pair_min_sharpness, stricter on the grey channel, is off too for "old")
+    _assert_no_wrong_but_without(frames, CAM, {"pair_min_sharpness": 0.0,
+                                               "grey_pair_min_sharpness": 0.0}, 2)
 
 
 def test_a_border_is_not_paired_with_a_grout_line():
     # tiled floor, pipe in view (benchmark frames, 640x480): a pipe border (or its shadow's
-    # edge) paired with the sharp, weak side of a grout line
+    # edge) paired with the sharp, weak side of a grout line. The per-border overshoot test
+    # (band_max_overshoot_confident) rejects most of these pairs too, so both are off for "old"
     frames = _bench_frames((91, 271, 518, 1169), CAM)
     assert all(res.truth.in_view for res in frames)
-    _assert_no_wrong_but_without(frames, CAM, {"thin_partner_sharpness": 10.0}, 3)
+    _assert_no_wrong_but_without(frames, CAM, {"thin_partner_sharpness": 10.0,
+                                               "band_max_overshoot_confident": 10.0}, 3)
 
 
 def test_a_border_is_not_paired_with_an_edge_inside_the_pipe_at_320x240():
@@ -772,3 +776,57 @@ def test_projection_pair_is_rejected_when_the_pipe_continues_beyond_a_border():
     frames = _bench_frames((856, 951), CAM)
     assert all(res.truth.fully_in_view for res in frames)
     assert _correct_detections(frames, wide, "new") == 2
+
+
+def test_a_close_pipe_border_is_not_paired_with_a_grout_line_beside_it():
+    # tiled floor, pipe fully in view at 0.8-1.0 m (benchmark seed 2, 640x480): the pipe's
+    # border paired with a grout line parallel to it just outside the pipe (confidence 1.0,
+    # above the band-test gate). The grout line's side overshoots in the band profile and is
+    # sharp; the pipe's border (its soft dark rim) is not, which kept the pair when the
+    # overshoot test needed both borders sharp (wrong before, 5 of 5; verified with the
+    # detector of the commit before this test)
+    frames = _bench_frames((331, 622, 1168, 1195, 1321), CAM, seed=2)
+    assert all(res.truth.fully_in_view for res in frames)
+    _assert_no_wrong_but_without(frames, CAM, {"band_max_overshoot_confident": 10.0}, 4)
+
+
+def test_no_pipe_invented_on_one_tile_at_320x240_seed_2():
+    # tiled floor, clear water, no pipe in view (benchmark seed 2, 320x240): one tile between
+    # the sides of two grout lines (confidence 0.84-1.0), one of them the sharp side that
+    # overshoots, the other softer (false detections before, 3 of 3)
+    cam = CameraModel.default(320, 240)
+    frames = _bench_frames((410, 700, 1079), cam, seed=2)
+    assert not any(res.truth.in_view for res in frames)
+    _assert_no_wrong_but_without(frames, cam, {"band_max_overshoot_confident": 10.0}, 2)
+
+
+@pytest.mark.parametrize("width, ks", [(640, (12, 972)), (320, (923, 1342))])
+def test_a_mixed_polarity_pair_must_be_salient(width, ks):
+    # benchmark seed 2: a confident pair whose band is brighter than one side and darker than
+    # the other, with a stronger step inside it: two grout-line sides around a tile under the
+    # light cone's fall-off (640: frame 12, no pipe in view), a pipe border paired with an
+    # edge beyond the pipe (gravel, murky; tiles, moderate, pipe partly in view)
+    cam = CameraModel.default(width, width * 3 // 4)
+    frames = _bench_frames(ks, cam, seed=2)
+    _assert_no_wrong_but_without(frames, cam, {"band_check_mixed_polarity": False}, 2)
+
+
+def test_no_pipe_invented_between_grout_lines_on_the_colour_channel():
+    # tiled floor, clear water, no pipe in view, 2.9 m (benchmark seed 2, 640x480): the
+    # colour-fallback pair of two grout-line sides several tiles apart, grout lines inside the
+    # band as deep as outside it (texture inside 0.88 and 0.98 of the border step, under
+    # band_max_inside_texture; false detections before, 2 of 2)
+    frames = _bench_frames((700, 1117), CAM, seed=2)
+    assert not any(res.truth.in_view for res in frames)
+    _assert_no_wrong_but_without(frames, CAM, {"colour_max_inside_texture": 100.0}, 2)
+
+
+@pytest.mark.parametrize("width, seed, ks", [(640, 1, (1064, 1458)), (320, 2, (126, 152, 243))])
+def test_a_grey_border_is_not_paired_with_a_soft_shadow_edge(width, seed, ks):
+    # pipe in view at 0.9-1.2 m on sand, gravel and tiles (benchmark frames): a grey pair of a
+    # border and the soft edge of the pipe's shadow or of shading (sharpness 0.15-0.19, above
+    # pair_min_sharpness, below grey_pair_min_sharpness)
+    cam = CameraModel.default(width, width * 3 // 4)
+    frames = _bench_frames(ks, cam, seed=seed)
+    assert all(res.truth.in_view for res in frames)
+    _assert_no_wrong_but_without(frames, cam, {"grey_pair_min_sharpness": 0.0}, len(ks))

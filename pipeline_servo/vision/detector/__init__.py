@@ -53,12 +53,16 @@ keeps Canny + ``cv2.HoughLines`` at its heart and adds what makes it reliable:
    also rejected when the floor's pattern runs through its band (``band_max_inside_texture``,
    ``band_texture_continuity``: narrow ridges and valleys of the band profile, measured by a
    grey opening and closing, as strong inside the band as outside it: tile grout lines
-   between two grout-line edges; a pipe hides the floor) and when both borders are sharp and
-   one overshoots (``band_max_overshoot_confident``: two grout-line sides around one tile).
-   The softer border of a pair must be ``pair_min_sharpness`` sharp (a border paired with
-   the soft edge of its own shadow), and a weak border as sharp as a thin line's side is not
-   paired with a much stronger one (``thin_partner_sharpness``, ``thin_partner_step_ratio``:
-   a pipe border and a grout line).
+   between two grout-line edges; a pipe hides the floor) and when a border at least
+   ``band_overshoot_min_sharpness`` sharp overshoots (``band_max_overshoot_confident``: it is
+   the side of a thin line: two grout-line sides around one tile, or a grout line just
+   outside a close pipe), and a pair whose band is brighter than one side and darker than
+   the other must pass ``band_min_salience`` whatever its confidence
+   (``band_check_mixed_polarity``).
+   The softer border of a pair must be ``pair_min_sharpness`` sharp, on the grey channel
+   ``grey_pair_min_sharpness`` (a border paired with the soft edge of its own shadow), and a
+   weak border as sharp as a thin line's side is not paired with a much stronger one
+   (``thin_partner_sharpness``, ``thin_partner_step_ratio``: a pipe border and a grout line).
    If only one good border was found, a
    **partner search** repeats the Hough within ``max_pair_angle_deg`` of it with a lower vote
    threshold (short or weak second border). The two borders of the pair chosen are then
@@ -77,7 +81,8 @@ keeps Canny + ``cv2.HoughLines`` at its heart and adds what makes it reliable:
    step of one sign. A colour pair must have the pipe on the ``colour_polarity`` side of both
    borders and a centre line that differs from the floor outside both borders by
    ``colour_interior_ratio`` of their steps (rejects bands between the edges of different grout
-   lines). The track remembers the channel it was found on.
+   lines); the texture continuation test is stricter there (``colour_max_inside_texture``).
+   The track remembers the channel it was found on.
    **Projection search** (``projection_search``, colour input at least
    ``proj_min_image_width`` wide): when the colour search finds no pair either. A thin pipe
    far away (3–4 m, 30–45 px wide at 640 px) on gravel in turbid water is visible by eye but

@@ -11,6 +11,7 @@ the profile beyond each border returns to the band's level (projection pairs).
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import cv2
 import numpy as np
@@ -78,14 +79,24 @@ def _level(P: NDArray[np.float64], x: NDArray[np.float64], fin: NDArray[np.bool_
     return float(np.median(v)) if v.size else math.nan
 
 
-def band_tests(
-    fr: Frame, m1: Measured, m2: Measured
-) -> tuple[float, float, float, float, float, float]:
+class BandTests(NamedTuple):
+    """Measures of a pair on its band profile (see :func:`band_tests`)."""
+
+    salience: float
+    overshoot: float
+    roughness: float
+    texture_in: float
+    texture_out: float
+    outer_salience: float
+    overshoots: tuple[float, float]
+    """The overshoot of ``m1`` and of ``m2`` (``overshoot`` is the larger)."""
+
+
+def band_tests(fr: Frame, m1: Measured, m2: Measured) -> BandTests:
     r"""Tests of a pair on its band profile ``P(x)`` (:func:`band_profile`, ``x`` in px).
 
     Windows: the side windows ``(n, f)`` (:func:`side_windows`) and ``w = band_step_px``
-    scaled with the image width. Returns ``(salience, overshoot, roughness, texture_in,
-    texture_out, outer_salience)``:
+    scaled with the image width. Returns the :class:`BandTests` of the pair:
 
     * **salience** of the weaker border: with ``D(x) = mean P(x, x + w) − mean P(x − w,
       x)``, ``min(|D(0)|, |D(W)|)`` (largest ``|D|`` within 1.5 px of each border) over
@@ -96,7 +107,7 @@ def band_tests(
       outside), over its step ``|inside − outside|``. A blurred step, also a pipe's
       darker rim, stays near that range; the side of a thin line (grout, or at low
       resolution a line of stones, whose two sides merged into one edge) dips or peaks
-      several steps beyond it;
+      several steps beyond it (``overshoots``: the overshoot of ``m1`` and of ``m2``);
     * **roughness**: ``max |P − running median over 2w + 1 px|`` inside the band (farther
       than ``n`` from the borders) over the weaker border's step: narrow dips or ridges inside
       are parallel thin lines (more grout lines between two grout-line edges); a pipe's
@@ -142,8 +153,9 @@ def band_tests(
     near = max(1.5, 0.5 * dx)
     b = [A[np.abs(x - x0) <= near].max(initial=0.0) for x0 in (0.0, W)]
 
-    steps, over = [], 0.0
-    for x0, s_in in ((0.0, 1.0), (W, -1.0)):
+    steps = []
+    overs = [0.0, 0.0]  # the overshoot of each border (m1 at x = 0, m2 at x = W)
+    for i_b, (x0, s_in) in enumerate(((0.0, 1.0), (W, -1.0))):
         l_in = _level(P, x, fin, *sorted((x0 + s_in * n_px, x0 + s_in * f_px)))
         l_out = _level(P, x, fin, *sorted((x0 - s_in * n_px, x0 - s_in * f_px)))
         vz = P[(np.abs(x - x0) <= n_px) & fin]
@@ -153,11 +165,13 @@ def band_tests(
         steps.append(st)
         ex = (max(float(vz.max()) - max(l_in, l_out), 0.0)
               + max(min(l_in, l_out) - float(vz.min()), 0.0))
-        over = max(over, ex / max(st, 1e-6))
+        overs[i_b] = ex / max(st, 1e-6)
+    over = max(overs)
+    ovs = (overs[0], overs[1])
     tex_in, tex_out = band_texture(fr, x, P, fin, W, max(steps, default=0.0))
     inside = (x > 2.0 * w) & (x < W - 2.0 * w) & ok
     if not inside.any():
-        return math.inf, over, 0.0, tex_in, tex_out, math.inf
+        return BandTests(math.inf, over, 0.0, tex_in, tex_out, math.inf, ovs)
     sal = min(b) / max(float(A[inside].max()), 1e-6)
     reach = fr.params.band_outer_reach_px * sc
     o1 = A[(x < -2.0 * w) & (x > -reach) & ok].max(initial=0.0)
@@ -170,7 +184,7 @@ def band_tests(
         pad = np.pad(Pin, k // 2, mode="edge")
         run = np.median(np.lib.stride_tricks.sliding_window_view(pad, k), axis=1)
         rough = float(np.abs(Pin - run).max()) / max(min(steps), 1e-6)
-    return sal, over, rough, tex_in, tex_out, outer
+    return BandTests(sal, over, rough, tex_in, tex_out, outer, ovs)
 
 
 def outer_return(fr: Frame, m1: Measured, m2: Measured) -> float:

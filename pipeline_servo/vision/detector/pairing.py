@@ -151,6 +151,19 @@ def colour_steps_consistent(fr: Frame, m1: Measured, m2: Measured) -> bool:
     return True
 
 
+def inside_steps(m1: Measured, m2: Measured) -> tuple[float, float]:
+    """Each border's step towards the other border (inside minus outside of the pair).
+
+    Both positive: the band is brighter than both sides; both negative: darker; opposite
+    signs: brighter than one side and darker than the other (no pipe does that).
+    """
+    c2 = m2.ends.mean(axis=0)
+    c1 = m1.ends.mean(axis=0)
+    in1 = m1.step * np.sign(m1.line[:2] @ c2 + m1.line[2])
+    in2 = m2.step * np.sign(m2.line[:2] @ c1 + m2.line[2])
+    return in1, in2
+
+
 def best_pair(
     fr: Frame, cands: list[Measured], track: Track | None, projected: bool = False
 ) -> tuple[Measured, Measured, float] | None:
@@ -182,11 +195,7 @@ def best_pair(
             if track is not None and np.isfinite(track.width):
                 if abs(w - track.width) > p.track_width_tolerance * track.width:
                     continue
-            # inside contrast: step towards the other line
-            c2 = m2.ends.mean(axis=0)
-            c1 = m1.ends.mean(axis=0)
-            in1 = m1.step * np.sign(m1.line[:2] @ c2 + m1.line[2])
-            in2 = m2.step * np.sign(m2.line[:2] @ c1 + m2.line[2])
+            in1, in2 = inside_steps(m1, m2)
             same = in1 * in2 > 0
             if fr.polarity and not (in1 * fr.polarity > 0 and in2 * fr.polarity > 0):
                 continue
@@ -198,10 +207,7 @@ def best_pair(
         if p.reject_enclosing_pairs and encloses(p, m1, m2, good):
             continue
         conf = min(1.0, min(m1.support, m2.support) / 0.8)
-        c2 = m2.ends.mean(axis=0)
-        c1 = m1.ends.mean(axis=0)
-        in1 = m1.step * np.sign(m1.line[:2] @ c2 + m1.line[2])
-        in2 = m2.step * np.sign(m2.line[:2] @ c1 + m2.line[2])
+        in1, in2 = inside_steps(m1, m2)
         if in1 * in2 <= 0:
             conf *= 1.0 - 0.5 * p.polarity_bonus
         contrast = min(m1.abs_step, m2.abs_step)
@@ -211,7 +217,9 @@ def best_pair(
         gated = (projected or conf <= p.band_check_confidence) and (
             p.band_min_salience > 0 or p.band_max_overshoot < 10.0
             or p.band_max_roughness < 10.0)
-        if min(m1.sharpness, m2.sharpness) < p.pair_min_sharpness:
+        min_sharp = (p.pair_min_sharpness if fr.polarity
+                     else max(p.pair_min_sharpness, p.grey_pair_min_sharpness))
+        if min(m1.sharpness, m2.sharpness) < min_sharp:
             continue  # one border is a soft shadow or shading edge
         weak, strong = (m1, m2) if m1.abs_step <= m2.abs_step else (m2, m1)
         if (weak.sharpness >= p.thin_partner_sharpness
@@ -222,22 +230,30 @@ def best_pair(
         acquire = track is None and (p.band_max_inside_texture < 100.0
                                      or p.band_max_overshoot_confident < 10.0)
         if gated or acquire:
-            sal, over, rough, t_in, t_out, outer = band_tests(fr, m1, m2)
+            bt = band_tests(fr, m1, m2)
+            sal = bt.salience
             if projected and math.isinf(sal):
                 continue  # too narrow for the band tests a projection pair must pass
             if projected and outer_return(fr, m1, m2) > p.proj_max_outer_return:
                 fr.count("rejected_outer_return")
                 continue  # a border paired with an edge inside a pipe partly in view
-            if gated and (sal < p.band_min_salience or over > p.band_max_overshoot
-                          or rough > p.band_max_roughness
-                          or outer < p.band_min_outer_salience):
-                continue  # not the two borders of one pipe (see _band_tests)
-            if (not gated and over > p.band_max_overshoot_confident
-                    and min(m1.sharpness, m2.sharpness) >= p.band_overshoot_min_sharpness):
+            if gated and (sal < p.band_min_salience or bt.overshoot > p.band_max_overshoot
+                          or bt.roughness > p.band_max_roughness
+                          or bt.outer_salience < p.band_min_outer_salience):
+                continue  # not the two borders of one pipe (see band_tests)
+            if p.band_check_mixed_polarity and in1 * in2 <= 0 and sal < p.band_min_salience:
+                fr.count("rejected_mixed_polarity")
+                continue  # two unrelated edges with a stronger step between them
+            if not gated and any(
+                    o > p.band_max_overshoot_confident
+                    and m.sharpness >= p.band_overshoot_min_sharpness
+                    for o, m in zip(bt.overshoots, (m1, m2), strict=True)):
                 fr.count("rejected_thin_line_pair")
-                continue  # both borders are sides of thin lines (see _band_tests)
-            if (t_in > p.band_max_inside_texture
-                    and t_out >= p.band_texture_continuity * t_in):
+                continue  # a border is the side of a thin line (see band_tests)
+            t_max = (min(p.band_max_inside_texture, p.colour_max_inside_texture)
+                     if fr.polarity else p.band_max_inside_texture)
+            if (bt.texture_in > t_max
+                    and bt.texture_out >= p.band_texture_continuity * bt.texture_in):
                 fr.count("rejected_floor_texture")
                 continue  # the floor's pattern runs through the band
         if fr.polarity:

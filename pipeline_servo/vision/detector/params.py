@@ -187,18 +187,36 @@ class DetectorParams:
         "width; scaled with the image width]")
     band_max_overshoot_confident: float = _p(
         2.0, 0.0, 10.0, "band_max_overshoot for the pairs of a full search above "
-        "band_check_confidence whose two borders are both at least "
-        "band_overshoot_min_sharpness sharp: two sides of "
-        "different tile grout lines around one tile make a confident pair (10 = off)")
+        "band_check_confidence, applied to each border that is at least "
+        "band_overshoot_min_sharpness sharp: two sides of different tile grout lines around "
+        "one tile, or a close pipe's border and a grout line parallel to it just outside the "
+        "pipe, make a confident pair (10 = off)")
     band_overshoot_min_sharpness: float = _p(
-        0.75, 0.0, 10.0, "see band_max_overshoot_confident [1/px]: the sides of thin lines "
-        "are sharp (about 1), the dark rim of a close lit pipe is a softer step (about 0.5), "
-        "which the band profile also shows as an overshoot")
+        0.75, 0.0, 10.0, "see band_max_overshoot_confident [1/px]: a border this sharp that "
+        "overshoots is the side of a thin line (about 1); the dark rim of a close lit pipe is "
+        "a softer step (about 0.5), which the band profile also shows as an overshoot, so only "
+        "the overshoot of the sharp border counts (benchmark seed 2, 640×480: a close pipe's "
+        "border paired with a grout line, wrong 23 → 16)")
+    band_check_mixed_polarity: bool = _p(
+        True, None, None, "a pair of a full search whose band is brighter than one side and "
+        "darker than the other (no polarity_bonus) must pass band_min_salience whatever its "
+        "confidence: a pipe on a floor is brighter or darker than both sides, so such a pair "
+        "is either two unrelated edges of a shaded floor (the sides of two tile grout lines "
+        "around one tile under the light cone's fall-off, with the stronger grout edge inside "
+        "the band) or a border and an edge beyond the pipe; benchmark seeds 1+2: no correct "
+        "detection of a confident pair failed it, 6 false or wrong ones did")
     pair_min_sharpness: float = _p(
         0.15, 0.0, 10.0, "min sharpness [1/px] of the softer border of a pair (stricter than "
         "min_sharpness for single lines): a pipe border paired with the soft edge of its own "
         "shadow on the floor, or with a soft shading edge, has one border near min_sharpness; "
         "a pipe's two silhouette edges are both blurred steps (about 0.3-0.6)")
+    grey_pair_min_sharpness: float = _p(
+        0.2, 0.0, 10.0, "pair_min_sharpness on the grey channel (the larger of the two "
+        "applies): a pipe's silhouette edges in grey are blurred steps (benchmark seeds 1+2: "
+        "the softer border of every correct grey pair at least 0.22 sharp), the soft edge of "
+        "the pipe's shadow on sand or gravel, or a shading edge, 0.15-0.19 (9 wrong grey "
+        "pairs of seeds 1+2, 3 at 640×480, 6 at 320×240); the colour channels are softer "
+        "(JPEG's half-resolution chroma) and keep pair_min_sharpness")
     thin_partner_sharpness: float = _p(
         0.85, 0.0, 10.0, "a pair is rejected when its weaker border (smaller step) is at least "
         "this sharp [1/px], like the side of a thin line, and has less than "
@@ -228,6 +246,16 @@ class DetectorParams:
     band_texture_continuity: float = _p(
         0.6, 0.0, 10.0, "see band_max_inside_texture: min (largest narrow ridge or valley "
         "outside the band) / (largest inside) of a band that the floor's texture runs through")
+    colour_max_inside_texture: float = _p(
+        0.7, 0.0, 100.0, "band_max_inside_texture on the colour channels (colour fallback "
+        "and projection search; the smaller of the two applies): the colour-opponent channel "
+        "cancels the shading that gives a pipe's grey band profile narrow structure (the lit "
+        "cylinder's highlight, its dark rim), and the median along the band averages its "
+        "growth patches out, so a ridge or valley inside of even half a border's step, with "
+        "the floor's pattern as strong outside, is the floor: the sides of two tile grout "
+        "lines several tiles apart (benchmark seeds 1+2: correct colour pairs with texture "
+        "inside above 0.5 have less than 0.25 of it outside; the two false colour pairs, "
+        "tiles, 0.88 and 0.98 with 0.76-1.06 of it outside; 100 = off)")
     polarity_bonus: float = _p(0.15, 0.0, 1.0, "score bonus when the pipe is brighter/darker "
                                "than both sides")
     partner_votes_ratio: float = _p(
