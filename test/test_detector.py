@@ -830,3 +830,16 @@ def test_a_grey_border_is_not_paired_with_a_soft_shadow_edge(width, seed, ks):
     frames = _bench_frames(ks, cam, seed=seed)
     assert all(res.truth.in_view for res in frames)
     _assert_no_wrong_but_without(frames, cam, {"grey_pair_min_sharpness": 0.0}, len(ks))
+
+
+@pytest.mark.parametrize("width, seed, ks", [(320, 3, (148, 969, 1184, 1394)), (640, 2, (801,))])
+def test_a_border_is_not_paired_with_a_faint_floor_edge_beside_the_pipe(width, seed, ks):
+    # tiled floor, pipe in view (benchmark seed 3, 320x240, 2.9-3.8 m; seed 2, 640x480, 0.6 m):
+    # the pipe's border paired with the near side of a grout line beside it. The band is the
+    # floor between them, brighter than the pipe and darker than the floor beyond the grout
+    # line (mixed polarity), and the grout edge's step is 0.16-0.25 of the border's; at
+    # 320x240 the grout line is too blurred for thin_partner_sharpness (wrong before, 5 of 5)
+    cam = CameraModel.default(width, width * 3 // 4)
+    frames = _bench_frames(ks, cam, seed=seed)
+    assert all(res.truth.in_view for res in frames)
+    _assert_no_wrong_but_without(frames, cam, {"mixed_polarity_min_step_ratio": 0.0}, len(ks))

@@ -63,6 +63,9 @@ keeps Canny + ``cv2.HoughLines`` at its heart and adds what makes it reliable:
    ``grey_pair_min_sharpness`` (a border paired with the soft edge of its own shadow), and a
    weak border as sharp as a thin line's side is not paired with a much stronger one
    (``thin_partner_sharpness``, ``thin_partner_step_ratio``: a pipe border and a grout line).
+   A pair whose band is brighter than one side and darker than the other needs its weaker
+   step to be ``mixed_polarity_min_step_ratio`` of the stronger, however sharp (a pipe's
+   border paired with a faint floor edge beside it, the band on the floor between them).
    If only one good border was found, a
    **partner search** repeats the Hough within ``max_pair_angle_deg`` of it with a lower vote
    threshold (short or weak second border). The two borders of the pair chosen are then

@@ -4,7 +4,8 @@
 crossing in the image, width in range and near the tracked width), scores the pairs and
 returns the first, best first, that passes every test: no other good line between the borders
 (:func:`encloses`), neither border the side of a thin line (:func:`is_thin_line_side`),
-sharpness, the band-profile tests (:mod:`.band`), on a colour channel the coloured interior
+sharpness, the step ratio (a faint partner: ``thin_partner_*``; a faint partner of a band of
+mixed polarity: ``mixed_polarity_min_step_ratio``), the band-profile tests (:mod:`.band`), on a colour channel the coloured interior
 (:func:`coloured_interior`), on the grey channel a step that keeps its sign (else
 :func:`colour_steps_consistent`). The full search, the projection search and the tracker call
 it.
@@ -225,6 +226,9 @@ def best_pair(
         if (weak.sharpness >= p.thin_partner_sharpness
                 and weak.abs_step < p.thin_partner_step_ratio * strong.abs_step):
             continue  # a border paired with the side of a thin line (grout, rope)
+        if in1 * in2 <= 0 and weak.abs_step < p.mixed_polarity_min_step_ratio * strong.abs_step:
+            fr.count("rejected_faint_mixed_partner")
+            continue  # a border paired with a faint floor edge beside the pipe
         # the tests of every pair run when a pipe is acquired (full search, no track): the
         # tracker then follows that pair (tracked width, predicted borders)
         acquire = track is None and (p.band_max_inside_texture < 100.0

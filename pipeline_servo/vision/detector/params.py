@@ -224,6 +224,17 @@ class DetectorParams:
         "grout line (10 = off)")
     thin_partner_step_ratio: float = _p(
         0.4, 0.0, 1.0, "see thin_partner_sharpness: max step ratio weaker / stronger border")
+    mixed_polarity_min_step_ratio: float = _p(
+        0.27, 0.0, 1.0, "min step ratio weaker / stronger border of a pair whose band is "
+        "brighter than one side and darker than the other (whatever its confidence and "
+        "sharpness): a pipe's two borders are both pipe against floor, so when the floor's "
+        "shading makes them differ in sign each still carries much of the pipe's contrast; a "
+        "pipe's border paired with a faint floor edge beside it (the near side of a tile grout "
+        "line, a gravel ridge) has the band on the floor, between the pipe and the floor edge, "
+        "and that edge's step is the floor's faint texture (benchmark seeds 1-3, grey pairs of "
+        "mixed polarity: 12 wrong ones at ratio 0.16-0.25, every correct one at 0.296 or more, "
+        "most of them close pipes at 320×240 on tiles 2.7-3.8 m up, where the grout line's "
+        "side is too blurred for thin_partner_sharpness); 0 = off")
     band_min_outer_salience: float = _p(
         1.0, 0.0, 10.0, "band test (pairs up to band_check_confidence): min step of each "
         "border in the band profile over the strongest step outside it within "
