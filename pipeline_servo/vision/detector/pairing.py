@@ -6,9 +6,9 @@ returns the first, best first, that passes every test: no other good line betwee
 (:func:`encloses`), neither border the side of a thin line (:func:`is_thin_line_side`),
 sharpness, the step ratio (a faint partner: ``thin_partner_*``; a faint partner of a band of
 mixed polarity: ``mixed_polarity_min_step_ratio``), the band-profile tests (:mod:`.band`),
-on a colour channel the coloured interior (:func:`coloured_interior`), on the grey channel a step that keeps its sign (else
-:func:`colour_steps_consistent`). The full search, the projection search and the tracker call
-it.
+on a colour channel the coloured interior (:func:`coloured_interior`), on the grey channel a
+step that keeps its sign (else :func:`colour_steps_consistent`). The full search, the
+projection search and the tracker call it.
 """
 
 from __future__ import annotations
