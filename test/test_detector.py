@@ -530,19 +530,24 @@ def test_a_border_is_not_paired_with_its_shadow_edge():
     # the visible border paired with the soft edge of the pipe's shadow on the floor
     frames = _bench_frames((206, 1301), CAM)
     assert all(res.truth.in_view for res in frames)
-    # (grey_pair_min_sharpness, stricter on the grey channel, is off too for "old")
+    # (grey_pair_min_sharpness, stricter on the grey channel, and pair_max_axis_tilt_deg,
+    # which rejects one of these pairs too, are off too for "old")
     _assert_no_wrong_but_without(frames, CAM, {"pair_min_sharpness": 0.0,
-                                               "grey_pair_min_sharpness": 0.0}, 2)
+                                               "grey_pair_min_sharpness": 0.0,
+                                               "pair_max_axis_tilt_deg": 90.0}, 2)
 
 
 def test_a_border_is_not_paired_with_a_grout_line():
     # tiled floor, pipe in view (benchmark frames, 640x480): a pipe border (or its shadow's
     # edge) paired with the sharp, weak side of a grout line. The per-border overshoot test
-    # (band_max_overshoot_confident) rejects most of these pairs too, so both are off for "old"
+    # (band_max_overshoot_confident) rejects most of these pairs too, so both are off for "old",
+    # and so are the two mixed-polarity tests, which reject two of them
     frames = _bench_frames((91, 271, 518, 1169), CAM)
     assert all(res.truth.in_view for res in frames)
     _assert_no_wrong_but_without(frames, CAM, {"thin_partner_sharpness": 10.0,
-                                               "band_max_overshoot_confident": 10.0}, 3)
+                                               "band_max_overshoot_confident": 10.0,
+                                               "mixed_polarity_min_step_ratio": 0.0,
+                                               "mixed_polarity_max_sharpness": 10.0}, 3)
 
 
 def test_a_border_is_not_paired_with_an_edge_inside_the_pipe_at_320x240():
@@ -551,7 +556,9 @@ def test_a_border_is_not_paired_with_an_edge_inside_the_pipe_at_320x240():
     # pair (and, frame 273, a band of stones without a pipe)
     cam = CameraModel.default(320, 240)
     frames = _bench_frames((15, 23, 48, 270, 273, 658), cam)
-    _assert_no_wrong_but_without(frames, cam, {"band_min_outer_salience": 0.0}, 4)
+    # (pair_max_axis_tilt_deg rejects one of these pairs too: off for "old")
+    _assert_no_wrong_but_without(frames, cam, {"band_min_outer_salience": 0.0,
+                                               "pair_max_axis_tilt_deg": 90.0}, 4)
 
 
 # far, faint pipes (2.2-3.9 m, 34-59 px wide at 640x480; benchmark frames): gravel and sand in
@@ -808,7 +815,9 @@ def test_a_mixed_polarity_pair_must_be_salient(width, ks):
     # edge beyond the pipe (gravel, murky; tiles, moderate, pipe partly in view)
     cam = CameraModel.default(width, width * 3 // 4)
     frames = _bench_frames(ks, cam, seed=2)
-    _assert_no_wrong_but_without(frames, cam, {"band_check_mixed_polarity": False}, 2)
+    # (mixed_polarity_max_sharpness rejects one of the 320x240 pairs too: off for "old")
+    _assert_no_wrong_but_without(frames, cam, {"band_check_mixed_polarity": False,
+                                               "mixed_polarity_max_sharpness": 10.0}, 2)
 
 
 def test_no_pipe_invented_between_grout_lines_on_the_colour_channel():
@@ -829,7 +838,9 @@ def test_a_grey_border_is_not_paired_with_a_soft_shadow_edge(width, seed, ks):
     cam = CameraModel.default(width, width * 3 // 4)
     frames = _bench_frames(ks, cam, seed=seed)
     assert all(res.truth.in_view for res in frames)
-    _assert_no_wrong_but_without(frames, cam, {"grey_pair_min_sharpness": 0.0}, len(ks))
+    # (pair_max_axis_tilt_deg rejects one of the 320x240 pairs too: off for "old")
+    _assert_no_wrong_but_without(frames, cam, {"grey_pair_min_sharpness": 0.0,
+                                               "pair_max_axis_tilt_deg": 90.0}, len(ks))
 
 
 @pytest.mark.parametrize("width, seed, ks", [(320, 3, (148, 969, 1184, 1394)), (640, 2, (801,))])
@@ -838,8 +849,49 @@ def test_a_border_is_not_paired_with_a_faint_floor_edge_beside_the_pipe(width, s
     # the pipe's border paired with the near side of a grout line beside it. The band is the
     # floor between them, brighter than the pipe and darker than the floor beyond the grout
     # line (mixed polarity), and the grout edge's step is 0.16-0.25 of the border's; at
-    # 320x240 the grout line is too blurred for thin_partner_sharpness (wrong before, 5 of 5)
+    # 320x240 the grout line is too blurred for thin_partner_sharpness (wrong before, 5 of 5).
+    # mixed_polarity_max_sharpness rejects the pairs whose grout edge is sharp too, so it is
+    # off for "old" as well
     cam = CameraModel.default(width, width * 3 // 4)
     frames = _bench_frames(ks, cam, seed=seed)
     assert all(res.truth.in_view for res in frames)
-    _assert_no_wrong_but_without(frames, cam, {"mixed_polarity_min_step_ratio": 0.0}, len(ks))
+    _assert_no_wrong_but_without(frames, cam, {"mixed_polarity_min_step_ratio": 0.0,
+                                               "mixed_polarity_max_sharpness": 10.0}, len(ks))
+
+
+@pytest.mark.parametrize("width, seed, ks", [(640, 3, (486, 1088, 1309)), (320, 3, (4, 42, 708)),
+                                             (320, 2, (789,))])
+def test_a_mixed_polarity_pair_has_no_border_as_sharp_as_a_grout_line(width, seed, ks):
+    # tiled floor (benchmark seeds 3 and 2): confident pairs whose band is brighter than one
+    # side and darker than the other, one border the side of a grout line (0.71-1.18 sharp):
+    # a close pipe's only border in view paired with a grout line, two grout-line sides a
+    # tile apart with the pipe partly in view (seed 3, 640x480: 0.7-0.8 m; 320x240), one tile
+    # with no pipe in view (seed 2, 320x240, false before). A pipe's mixed-polarity pairs are
+    # those at the light cone's edge in turbid water, blurred (wrong or false before, 7 of 7)
+    cam = CameraModel.default(width, width * 3 // 4)
+    frames = _bench_frames(ks, cam, seed=seed)
+    _assert_no_wrong_but_without(frames, cam, {"mixed_polarity_max_sharpness": 10.0}, len(ks))
+
+
+@pytest.mark.parametrize("width, ks", [(320, (194, 429, 625, 1011, 1318)), (640, (184, 350))])
+def test_the_borders_of_a_pair_converge_no_faster_than_a_pipe(width, ks):
+    # gravel and sand (benchmark seed 3): a pipe border paired with a line a few degrees off
+    # it (a Hough line across the other border, a chain of stones), the pair's lines meeting
+    # as a pipe's borders would if its axis were tilted 35-67° out of the image plane; the
+    # camera's tilt over the floor is at most 28° in the benchmark (wrong before, 7 of 7)
+    cam = CameraModel.default(width, width * 3 // 4)
+    frames = _bench_frames(ks, cam, seed=3)
+    assert all(res.truth.in_view for res in frames)
+    _assert_no_wrong_but_without(frames, cam, {"pair_max_axis_tilt_deg": 90.0}, len(ks))
+
+
+def test_axis_tilt_of_two_lines():
+    # parallel lines: no tilt; lines meeting at f from the principal point: 45°
+    cam = CameraModel.default(640, 480)
+    from pipeline_servo.vision.detector.lines import axis_tilt_deg
+
+    horiz = np.array([0.0, 1.0, -cam.cy])  # v = cy
+    assert axis_tilt_deg(cam, horiz, np.array([0.0, 1.0, -cam.cy - 50.0])) == 0.0
+    X = np.array([cam.cx + cam.fx, cam.cy, 1.0])  # the vanishing point, f to the right
+    other = np.cross(X, np.array([cam.cx, cam.cy + 40.0, 1.0]))
+    assert axis_tilt_deg(cam, horiz, other / np.linalg.norm(other[:2])) == pytest.approx(45.0)

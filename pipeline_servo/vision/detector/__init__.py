@@ -34,7 +34,9 @@ keeps Canny + ``cv2.HoughLines`` at its heart and adds what makes it reliable:
    with the image width (``pixel_scale_width``; the near side window not below
    ``side_window_min_px``): at 320×240 a pipe's dark rim and its lit inside fit within the
    unscaled side windows, which then measured the inside's shading instead of the border.
-6. **Pairing**: near-parallel (``max_pair_angle_deg``) after undistortion, not crossing inside the
+6. **Pairing**: near-parallel (``max_pair_angle_deg``) after undistortion, converging no faster
+   than the borders of a straight pipe whose axis is tilted ``pair_max_axis_tilt_deg`` out of
+   the image plane (they meet at the axis's vanishing point), not crossing inside the
    image, apparent width in range (and within ``track_width_tolerance`` of the tracked width), no
    other good parallel line strictly between them (the pair would be a border and a shadow edge),
    the pipe brighter or darker than both sides (score bonus), on the grey channel a step that
@@ -65,7 +67,10 @@ keeps Canny + ``cv2.HoughLines`` at its heart and adds what makes it reliable:
    (``thin_partner_sharpness``, ``thin_partner_step_ratio``: a pipe border and a grout line).
    A pair whose band is brighter than one side and darker than the other needs its weaker
    step to be ``mixed_polarity_min_step_ratio`` of the stronger, however sharp (a pipe's
-   border paired with a faint floor edge beside it, the band on the floor between them).
+   border paired with a faint floor edge beside it, the band on the floor between them), and
+   neither border sharper than ``mixed_polarity_max_sharpness``: the floor's shading differs
+   that much across a pipe only at the light cone's edge in turbid water, where the pipe's
+   silhouette is blurred; a sharper border is the side of a grout line or a stone edge.
    If only one good border was found, a
    **partner search** repeats the Hough within ``max_pair_angle_deg`` of it with a lower vote
    threshold (short or weak second border). The two borders of the pair chosen are then

@@ -113,6 +113,21 @@ def pair_width(camera: CameraModel, l1: Line, l2: Line) -> float:
     return 0.5 * (d1 + d2)
 
 
+def axis_tilt_deg(camera: CameraModel, l1: Line, l2: Line) -> float:
+    """The tilt out of the image plane [deg] of a straight pipe whose borders are ``l1``, ``l2``.
+
+    The two silhouette borders of a straight cylinder pass through the vanishing point of its
+    axis; a direction at angle ``τ`` to the image plane vanishes at ``f cot τ`` from the
+    principal point. So the lines' intersection ``X`` gives ``τ = atan2(f, |X − c|)``
+    (0 for parallel lines; ``f`` = ``fx``, undistorted pixels).
+    """
+    x = np.cross(l1, l2)
+    if abs(x[2]) < 1e-12:
+        return 0.0
+    d = math.hypot(x[0] / x[2] - camera.cx, x[1] / x[2] - camera.cy)
+    return math.degrees(math.atan2(camera.fx, d))
+
+
 def cross_inside(camera: CameraModel, l1: Line, l2: Line) -> bool:
     """Whether the two lines cross inside the image."""
     x = np.cross(l1, l2)

@@ -1,14 +1,16 @@
 """Pairing: the pair tests and the choice of the most likely pair (step 6).
 
-:func:`best_pair` pairs the good :class:`~.measure.Measured` lines (near-parallel, not
-crossing in the image, width in range and near the tracked width), scores the pairs and
-returns the first, best first, that passes every test: no other good line between the borders
-(:func:`encloses`), neither border the side of a thin line (:func:`is_thin_line_side`),
-sharpness, the step ratio (a faint partner: ``thin_partner_*``; a faint partner of a band of
-mixed polarity: ``mixed_polarity_min_step_ratio``), the band-profile tests (:mod:`.band`),
-on a colour channel the coloured interior (:func:`coloured_interior`), on the grey channel a
-step that keeps its sign (else :func:`colour_steps_consistent`). The full search, the
-projection search and the tracker call it.
+:func:`best_pair` pairs the good :class:`~.measure.Measured` lines (near-parallel, meeting no
+nearer than a straight pipe's borders can (:func:`~.lines.axis_tilt_deg`), not crossing in the
+image, width in range and near the tracked width), scores the pairs and returns the first, best
+first, that passes every test: no other good line between the borders (:func:`encloses`),
+neither border the side of a thin line (:func:`is_thin_line_side`), sharpness, the step ratio
+(a faint partner: ``thin_partner_*``; a faint partner of a band of mixed polarity:
+``mixed_polarity_min_step_ratio``; a sharp border in a pair of mixed polarity:
+``mixed_polarity_max_sharpness``), the band-profile tests (:mod:`.band`), on a colour channel
+the coloured interior (:func:`coloured_interior`), on the grey channel a step that keeps its
+sign (else :func:`colour_steps_consistent`). The full search, the projection search and the
+tracker call it.
 """
 
 from __future__ import annotations
@@ -21,7 +23,13 @@ import numpy as np
 
 from pipeline_servo.vision.detector.band import band_tests, outer_return
 from pipeline_servo.vision.detector.frame import Frame
-from pipeline_servo.vision.detector.lines import cross_inside, line_angle, pair_width, to_image_px
+from pipeline_servo.vision.detector.lines import (
+    axis_tilt_deg,
+    cross_inside,
+    line_angle,
+    pair_width,
+    to_image_px,
+)
 from pipeline_servo.vision.detector.measure import Measured, side_windows
 from pipeline_servo.vision.detector.params import DetectorParams
 
@@ -190,6 +198,8 @@ def best_pair(
                 continue
             if cross_inside(fr.camera, m1.line, m2.line):
                 continue
+            if axis_tilt_deg(fr.camera, m1.line, m2.line) > p.pair_max_axis_tilt_deg:
+                continue  # the borders converge faster than a straight pipe's can
             w = pair_width(fr.camera, m1.line, m2.line)
             if not (p.min_width_px <= w <= p.max_width_px):
                 continue
@@ -229,6 +239,9 @@ def best_pair(
         if in1 * in2 <= 0 and weak.abs_step < p.mixed_polarity_min_step_ratio * strong.abs_step:
             fr.count("rejected_faint_mixed_partner")
             continue  # a border paired with a faint floor edge beside the pipe
+        if in1 * in2 <= 0 and max(m1.sharpness, m2.sharpness) > p.mixed_polarity_max_sharpness:
+            fr.count("rejected_sharp_mixed_pair")
+            continue  # the side of a thin line (grout, stones) in a pair of mixed polarity
         # the tests of every pair run when a pipe is acquired (full search, no track): the
         # tracker then follows that pair (tracked width, predicted borders)
         acquire = track is None and (p.band_max_inside_texture < 100.0

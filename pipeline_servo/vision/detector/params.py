@@ -118,6 +118,15 @@ class DetectorParams:
     min_border_length_px: float = _p(60.0, 2.0, 2000.0, "min length of a border's inlier span")
     # -- pairing
     max_pair_angle_deg: float = _p(12.0, 0.0, 45.0, "max angle between the two borders [deg]")
+    pair_max_axis_tilt_deg: float = _p(
+        35.0, 0.0, 90.0, "max tilt [deg] of the pipe's axis out of the image plane implied by "
+        "the convergence of a pair's borders (lines.axis_tilt_deg: the borders of a straight "
+        "pipe meet at its axis's vanishing point, f cot(tilt) from the principal point). The "
+        "tilt is the camera's roll and pitch over the floor plus the floor's slope: up to 28° "
+        "in the benchmark (roll and pitch ±20°), 31° at most for a correct pair of seeds 1-3 "
+        "(line-fit error); a border paired with a line a few degrees off it (a chain of stones, "
+        "a Hough line across a border) converges like a pipe tilted 35-67° (28 wrong pairs of "
+        "seeds 1-3, 26 of them at 320×240); 90 = off")
     min_width_px: float = _p(8.0, 1.0, 2000.0, "min apparent pipe width [px]")
     max_width_px: float = _p(560.0, 2.0, 4000.0, "max apparent pipe width [px]")
     far_window_px: tuple[float, float] = _p(
@@ -235,6 +244,15 @@ class DetectorParams:
         "mixed polarity: 12 wrong ones at ratio 0.16-0.25, every correct one at 0.296 or more, "
         "most of them close pipes at 320×240 on tiles 2.7-3.8 m up, where the grout line's "
         "side is too blurred for thin_partner_sharpness); 0 = off")
+    mixed_polarity_max_sharpness: float = _p(
+        0.7, 0.0, 10.0, "max sharpness [1/px] of the sharper border of a pair whose band is "
+        "brighter than one side and darker than the other: the floor's shading differs that "
+        "much across a pipe only at the edge of the light cone in turbid water, where "
+        "backscatter blurs the pipe's silhouette (benchmark seeds 1-3: every correct "
+        "mixed-polarity pair on gravel in moderate or murky water, both borders at most 0.69 "
+        "sharp); a mixed-polarity pair with a border as sharp as the side of a thin line is a "
+        "pipe's border (or a grout line's side) paired with the side of a grout line or a "
+        "stone edge (14 false or wrong, 11 of them on tiles, none correct); 10 = off")
     band_min_outer_salience: float = _p(
         1.0, 0.0, 10.0, "band test (pairs up to band_check_confidence): min step of each "
         "border in the band profile over the strongest step outside it within "
