@@ -497,7 +497,12 @@ def test_quiet_without_a_terminal(tmp_path, capsys, rendered):
 def test_memory_does_not_grow_with_the_bag_length(tmp_path):
     """Streaming: 10× more frames cost far less than 10× the memory (a reader or writer that kept
     the frames would grow by at least their size; rosbags keeps O(1) per MCAP chunk). The
-    detector is replaced by a stand-in so that only the bag side is measured."""
+    detector is replaced by a stand-in so that only the bag side is measured.
+
+    Each peak is the smaller of two replays of the same bag: a table of the interpreter that
+    grows once, whenever the process crosses its size (the interned strings, which
+    ``pathlib`` fills: 1.9 MB after the detector tests), would otherwise count as growth of
+    the run it happens in."""
     rng = np.random.default_rng(2)
     intr = intrinsics_for(160, 120)
     frame_bytes = 160 * 120 * 3
@@ -507,12 +512,15 @@ def test_memory_does_not_grow_with_the_bag_length(tmp_path):
                 for _ in range(n))
         src = write_camera_bag(tmp_path / f"in{n}", ((T0 + i * DT_NS, im)
                                                      for i, im in enumerate(imgs)), intr)
-        tracemalloc.start()
-        s = replay_bag.replay(src, tmp_path / f"out{n}", progress_stream=io.StringIO(),
-                              detector_factory=replay_bag.NoPipeDetector)  # the bag side only
-        peaks[n] = tracemalloc.get_traced_memory()[1]
-        tracemalloc.stop()
-        assert s.frames_read == n
+        runs = []
+        for k in range(2):
+            tracemalloc.start()
+            s = replay_bag.replay(src, tmp_path / f"out{n}_{k}", progress_stream=io.StringIO(),
+                                  detector_factory=replay_bag.NoPipeDetector)  # the bag side
+            runs.append(tracemalloc.get_traced_memory()[1])
+            tracemalloc.stop()
+            assert s.frames_read == n
+        peaks[n] = min(runs)
     growth = peaks[300] - peaks[30]
     assert growth < 0.1 * 270 * frame_bytes, peaks
 
