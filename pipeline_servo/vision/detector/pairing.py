@@ -219,7 +219,8 @@ def best_pair(
             continue
         conf = min(1.0, min(m1.support, m2.support) / 0.8)
         in1, in2 = inside_steps(m1, m2)
-        if in1 * in2 <= 0:
+        mixed = in1 * in2 <= 0  # brighter than one side, darker than the other
+        if mixed:
             conf *= 1.0 - 0.5 * p.polarity_bonus
         contrast = min(m1.abs_step, m2.abs_step)
         conf *= min(1.0, contrast / (1.5 * max(p.min_step_contrast, 1e-6)))
@@ -236,10 +237,10 @@ def best_pair(
         if (weak.sharpness >= p.thin_partner_sharpness
                 and weak.abs_step < p.thin_partner_step_ratio * strong.abs_step):
             continue  # a border paired with the side of a thin line (grout, rope)
-        if in1 * in2 <= 0 and weak.abs_step < p.mixed_polarity_min_step_ratio * strong.abs_step:
+        if mixed and weak.abs_step < p.mixed_polarity_min_step_ratio * strong.abs_step:
             fr.count("rejected_faint_mixed_partner")
             continue  # a border paired with a faint floor edge beside the pipe
-        if in1 * in2 <= 0 and max(m1.sharpness, m2.sharpness) > p.mixed_polarity_max_sharpness:
+        if mixed and max(m1.sharpness, m2.sharpness) > p.mixed_polarity_max_sharpness:
             fr.count("rejected_sharp_mixed_pair")
             continue  # the side of a thin line (grout, stones) in a pair of mixed polarity
         # the tests of every pair run when a pipe is acquired (full search, no track): the
@@ -258,7 +259,7 @@ def best_pair(
                           or bt.roughness > p.band_max_roughness
                           or bt.outer_salience < p.band_min_outer_salience):
                 continue  # not the two borders of one pipe (see band_tests)
-            if p.band_check_mixed_polarity and in1 * in2 <= 0 and sal < p.band_min_salience:
+            if p.band_check_mixed_polarity and mixed and sal < p.band_min_salience:
                 fr.count("rejected_mixed_polarity")
                 continue  # two unrelated edges with a stronger step between them
             if not gated and any(
