@@ -895,3 +895,48 @@ def test_axis_tilt_of_two_lines():
     X = np.array([cam.cx + cam.fx, cam.cy, 1.0])  # the vanishing point, f to the right
     other = np.cross(X, np.array([cam.cx, cam.cy + 40.0, 1.0]))
     assert axis_tilt_deg(cam, horiz, other / np.linalg.norm(other[:2])) == pytest.approx(45.0)
+
+
+def _correct_at(frames, cam, overrides, max_px_at_640=3.0):
+    """Frames with a detection whose borders are both within ``max_px_at_640`` of the truth."""
+    p = DetectorParams.from_params({**overrides, "tracking": False})
+    limit = max_px_at_640 * cam.width / 640.0
+    n = 0
+    for res in frames:
+        d = LineDetector(p, cam).detect(res.image)
+        n += (d.borders is not None and res.truth.borders_norm is not None
+              and max(border_errors(d, res.truth, cam)[1]) <= limit)
+    return n
+
+
+@pytest.mark.parametrize("width, seed, ks", [(640, 4, (9, 1118, 1310)), (640, 3, (770,)),
+                                             (320, 1, (0, 397)), (320, 4, (101,))])
+def test_a_pipe_border_with_the_pipe_colour_inside_is_no_thin_line_side(width, seed, ks):
+    # gravel, clear and moderately turbid water, pipe fully in view at 0.9-1.9 m (benchmark
+    # seeds 1, 3, 4): the pipe's lit side against a bright floor is a weak step as sharp as
+    # a grout line's side, and its dark rim (or its shadow beside it) overshoots in the band
+    # profile, so thin_partner_sharpness or band_max_overshoot_confident rejected the true
+    # pair (one border found, or a wrong pair instead: seed 4 frame 1310). In the
+    # colour-opponent channel both borders have the red-brown pipe inside (correct before:
+    # 0 of 7)
+    cam = CameraModel.default(width, width * 3 // 4)
+    frames = _bench_frames(ks, cam, seed=seed)
+    assert all(res.truth.fully_in_view for res in frames)
+    found = {"new": _correct_at(frames, cam, {}),
+             "old": _correct_at(frames, cam, {"colour_vetoes_thin_line": False})}
+    assert found["new"] == len(ks) and found["old"] == 0, found  # the test can fail
+    # mono input: no colour, the rules apply as before
+    mono = [dataclasses.replace(res, image=cv2.cvtColor(res.image, cv2.COLOR_BGR2GRAY))
+            for res in frames]
+    assert _correct_at(mono, cam, {}) == _correct_at(mono, cam, {"colour_vetoes_thin_line": False})
+
+
+def test_two_grout_line_sides_are_not_a_coloured_pair():
+    # tiled floor, pipe partly in view (benchmark seed 2, 640x480, 0.9 m): the sides of two
+    # parallel grout lines, a tile apart. A dark grout line is less cyan than the tiles, so
+    # both borders' colour-opponent steps point into the band as a pipe's would; but the
+    # band's centre is the tile, bluer than the floor beyond a border, which
+    # thin_line_colour_min_interior rejects (wrong without it)
+    frames = _bench_frames((1213,), CAM, seed=2)
+    assert frames[0].truth.in_view and not frames[0].truth.fully_in_view
+    _assert_no_wrong_but_without(frames, CAM, {"thin_line_colour_min_interior": -255.0}, 1)

@@ -71,6 +71,13 @@ keeps Canny + ``cv2.HoughLines`` at its heart and adds what makes it reliable:
    neither border sharper than ``mixed_polarity_max_sharpness``: the floor's shading differs
    that much across a pipe only at the light cone's edge in turbid water, where the pipe's
    silhouette is blurred; a sharper border is the side of a grout line or a stone edge.
+   On colour input a grey pair with the pipe's colour between its borders
+   (``colour_vetoes_thin_line``: both borders' colour-opponent steps point into the band,
+   and its centre is not less coloured than the floor beyond them by more than
+   ``-thin_line_colour_min_interior``) is exempt from the two thin-line rules
+   (``thin_partner_*``, ``band_max_overshoot_confident``): in clear water a pipe's lit side
+   against a bright floor is a weak, sharp step whose dark rim or shadow overshoots like a
+   grout line's side, but the pipe is red-brown and the floor is not.
    If only one good border was found, a
    **partner search** repeats the Hough within ``max_pair_angle_deg`` of it with a lower vote
    threshold (short or weak second border). The two borders of the pair chosen are then

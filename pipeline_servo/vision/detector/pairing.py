@@ -9,7 +9,9 @@ neither border the side of a thin line (:func:`is_thin_line_side`), sharpness, t
 ``mixed_polarity_min_step_ratio``; a sharp border in a pair of mixed polarity:
 ``mixed_polarity_max_sharpness``), the band-profile tests (:mod:`.band`), on a colour channel
 the coloured interior (:func:`coloured_interior`), on the grey channel a step that keeps its
-sign (else :func:`colour_steps_consistent`). The full search, the projection search and the
+sign (else :func:`colour_steps_consistent`). On colour input a grey pair with the pipe's colour
+between its borders (:func:`coloured_pair`) is not rejected as a border paired with a thin
+line's side (``colour_vetoes_thin_line``). The full search, the projection search and the
 tracker call it.
 """
 
@@ -20,6 +22,7 @@ from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
+from numpy.typing import NDArray
 
 from pipeline_servo.vision.detector.band import band_tests, outer_return
 from pipeline_servo.vision.detector.frame import Frame
@@ -90,16 +93,14 @@ def encloses(p: DetectorParams, m1: Measured, m2: Measured, good: list[Measured]
     return False
 
 
-def coloured_interior(fr: Frame, m1: Measured, m2: Measured, ratio: float,
-                      fractions: tuple[float, ...] = (0.5,)) -> bool:
-    """Colour channel: whether the centre line between the borders differs from the floor.
+def interior_contrast(fr: Frame, image_f: NDArray[np.float32], polarity: float,
+                      m1: Measured, m2: Measured, fractions: tuple[float, ...] = (0.5,)
+                      ) -> tuple[float, float]:
+    """How much the band between the borders differs from the floor beyond each of them.
 
-    At 16 stations along ``m1``'s inlier span: the points at ``fractions`` of the way
-    between the borders (the centre point by default; 1/4, 1/2, 3/4 for a projection pair
-    with ``proj_interior_across``) and the points ``mean(far_window_px)`` outside each
-    border; the medians of ``polarity × (inside − outside_i)`` must reach ``ratio ×
-    |step_i|`` (``ratio``: ``colour_interior_ratio``, or ``proj_interior_ratio`` for a
-    projection pair).
+    At 16 stations along ``m1``'s inlier span: ``image_f`` at the points ``fractions`` of
+    the way between the borders and at the points ``mean(far_window_px)`` (scaled) outside
+    each border; returns the medians of ``polarity × (inside − outside_i)``, ``i = 1, 2``.
     """
     p = fr.params
     l1, l2 = m1.line, m2.line
@@ -116,11 +117,24 @@ def coloured_interior(fr: Frame, m1: Measured, m2: Measured, ratio: float,
     out1 = pts - (s1 * far) * l1[None, :2]
     out2 = on2 - (s2 * far) * l2[None, :2]
     P = to_image_px(fr.camera, fr.distorted, np.concatenate([mid, out1, out2])).astype(np.float32)
-    v = cv2.remap(fr.image_f, P.reshape(1, -1, 2), None, cv2.INTER_LINEAR,
+    v = cv2.remap(image_f, P.reshape(1, -1, 2), None, cv2.INTER_LINEAR,
                   borderMode=cv2.BORDER_REPLICATE).reshape(fra.size + 2, 16).astype(float)
-    pol = float(fr.polarity)
-    d_1 = float(np.median(pol * (v[:-2] - v[-2][None, :])))
-    d_2 = float(np.median(pol * (v[:-2] - v[-1][None, :])))
+    d_1 = float(np.median(polarity * (v[:-2] - v[-2][None, :])))
+    d_2 = float(np.median(polarity * (v[:-2] - v[-1][None, :])))
+    return d_1, d_2
+
+
+def coloured_interior(fr: Frame, m1: Measured, m2: Measured, ratio: float,
+                      fractions: tuple[float, ...] = (0.5,)) -> bool:
+    """Colour channel: whether the centre line between the borders differs from the floor.
+
+    :func:`interior_contrast` on the channel with its ``polarity``, at ``fractions`` of
+    the way between the borders (the centre point by default; 1/4, 1/2, 3/4 for a
+    projection pair with ``proj_interior_across``): each must reach ``ratio × |step_i|``
+    (``ratio``: ``colour_interior_ratio``, or ``proj_interior_ratio`` for a projection
+    pair).
+    """
+    d_1, d_2 = interior_contrast(fr, fr.image_f, float(fr.polarity), m1, m2, fractions)
     return d_1 >= ratio * m1.abs_step and d_2 >= ratio * m2.abs_step
 
 
@@ -158,6 +172,28 @@ def colour_steps_consistent(fr: Frame, m1: Measured, m2: Measured) -> bool:
         if a < p.min_step_contrast or float(np.median(step)) < p.colour_step_consistency * a:
             return False
     return True
+
+
+def coloured_pair(fr: Frame, m1: Measured, m2: Measured) -> bool:
+    """A grey pair with the pipe's colour between its borders (``colour_vetoes_thin_line``).
+
+    Both borders' colour-opponent steps have the pipe's ``colour_polarity`` towards the
+    other border all along them (:func:`colour_steps_consistent`), and the band's centre
+    (1/4, 1/2, 3/4 of the way across, :func:`interior_contrast`) is at most
+    ``-thin_line_colour_min_interior`` DN less coloured than the floor beyond either border
+    (the two sides of different grout lines, a dark thin line just inside each border, have
+    colour steps of that sign too, but the floor between them). ``False`` on a colour
+    channel (its pairs pass :func:`coloured_interior`), on mono input and when
+    ``colour_vetoes_thin_line`` is off.
+    """
+    p = fr.params
+    if not p.colour_vetoes_thin_line or fr.polarity or fr.colour is None:
+        return False
+    if not colour_steps_consistent(fr, m1, m2):
+        return False
+    d_1, d_2 = interior_contrast(fr, fr.colour.image_f(), float(p.colour_polarity or 1),
+                                 m1, m2, (0.25, 0.5, 0.75))
+    return min(d_1, d_2) >= p.thin_line_colour_min_interior
 
 
 def inside_steps(m1: Measured, m2: Measured) -> tuple[float, float]:
@@ -234,9 +270,13 @@ def best_pair(
         if min(m1.sharpness, m2.sharpness) < min_sharp:
             continue  # one border is a soft shadow or shading edge
         weak, strong = (m1, m2) if m1.abs_step <= m2.abs_step else (m2, m1)
+        coloured: bool | None = None  # coloured_pair, computed when a rule needs it
         if (weak.sharpness >= p.thin_partner_sharpness
                 and weak.abs_step < p.thin_partner_step_ratio * strong.abs_step):
-            continue  # a border paired with the side of a thin line (grout, rope)
+            coloured = coloured_pair(fr, m1, m2)
+            if not coloured:
+                continue  # a border paired with the side of a thin line (grout, rope)
+            fr.count("colour_kept_thin_partner")  # a pipe's weak, sharp lit side
         if mixed and weak.abs_step < p.mixed_polarity_min_step_ratio * strong.abs_step:
             fr.count("rejected_faint_mixed_partner")
             continue  # a border paired with a faint floor edge beside the pipe
@@ -266,8 +306,12 @@ def best_pair(
                     o > p.band_max_overshoot_confident
                     and m.sharpness >= p.band_overshoot_min_sharpness
                     for o, m in zip(bt.overshoots, (m1, m2), strict=True)):
-                fr.count("rejected_thin_line_pair")
-                continue  # a border is the side of a thin line (see band_tests)
+                if coloured is None:
+                    coloured = coloured_pair(fr, m1, m2)
+                if not coloured:
+                    fr.count("rejected_thin_line_pair")
+                    continue  # a border is the side of a thin line (see band_tests)
+                fr.count("colour_kept_thin_line_pair")  # a pipe's dark rim or shadow
             t_max = (min(p.band_max_inside_texture, p.colour_max_inside_texture)
                      if fr.polarity else p.band_max_inside_texture)
             if (bt.texture_in > t_max

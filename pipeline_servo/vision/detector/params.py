@@ -231,6 +231,29 @@ class DetectorParams:
         "this sharp [1/px], like the side of a thin line, and has less than "
         "thin_partner_step_ratio of the other border's step: a pipe border paired with a tile "
         "grout line (10 = off)")
+    colour_vetoes_thin_line: bool = _p(
+        True, None, None, "colour input: a grey pair with the pipe's colour between its "
+        "borders (pairing.coloured_pair: each border's colour-opponent step has the "
+        "colour_polarity sign towards the other border all along it, colour_step_consistency "
+        "and min_step_contrast, and the band's centre is not less coloured than the floor "
+        "beyond either border, thin_line_colour_min_interior) is not rejected as a border "
+        "paired with the side of a thin line (thin_partner_sharpness, "
+        "band_max_overshoot_confident). A thin line (tile grout, rope) lies on the floor, so "
+        "a border paired with it has floor between them; but a pipe's lit side against a "
+        "bright floor, in clear water, is a weak step as sharp as a thin line's side, and its "
+        "dark rim, where the cylinder turns away from the light, or its shadow beside it "
+        "overshoots in the band profile. The pipe is red-brown, the floor is not (benchmark "
+        "seeds 1-4: 7 pipes fully in view on gravel at 0.9-1.9 m found, 6 of them lost and "
+        "1 wrong before, at both sizes; no detection lost, no false or wrong one added)")
+    thin_line_colour_min_interior: float = _p(
+        -10.0, -255.0, 255.0, "see colour_vetoes_thin_line: min colour-opponent contrast "
+        "[DN, colour_polarity sign] of the band's centre (1/4, 1/2, 3/4 of the way across, "
+        "median over 16 stations) against the floor far_window_px beyond each border. The "
+        "two sides of parallel grout lines a tile apart have colour steps of the pipe's sign "
+        "(a dark grout line is less cyan than the tiles) but a tile between them: benchmark "
+        "seed 2, 640x480, frame 1213, -48 DN, wrong without this test; a pipe's centre is "
+        "redder than the floor unless a field joint and its shaded half cover it (seed 4, "
+        "frame 1118: -5 DN); -255 = off")
     thin_partner_step_ratio: float = _p(
         0.4, 0.0, 1.0, "see thin_partner_sharpness: max step ratio weaker / stronger border")
     mixed_polarity_min_step_ratio: float = _p(
