@@ -544,10 +544,13 @@ def test_a_border_is_not_paired_with_a_grout_line():
     # and so are the two mixed-polarity tests, which reject two of them
     frames = _bench_frames((91, 271, 518, 1169), CAM)
     assert all(res.truth.in_view for res in frames)
+    # (pair_colour_min_interior rejects some of these pairs too, the pipe's colour beyond a
+    # border: off for "old")
     _assert_no_wrong_but_without(frames, CAM, {"thin_partner_sharpness": 10.0,
                                                "band_max_overshoot_confident": 10.0,
                                                "mixed_polarity_min_step_ratio": 0.0,
-                                               "mixed_polarity_max_sharpness": 10.0}, 3)
+                                               "mixed_polarity_max_sharpness": 10.0,
+                                               "pair_colour_min_interior": -255.0}, 3)
 
 
 def test_a_border_is_not_paired_with_an_edge_inside_the_pipe_at_320x240():
@@ -794,7 +797,10 @@ def test_a_close_pipe_border_is_not_paired_with_a_grout_line_beside_it():
     # detector of the commit before this test)
     frames = _bench_frames((331, 622, 1168, 1195, 1321), CAM, seed=2)
     assert all(res.truth.fully_in_view for res in frames)
-    _assert_no_wrong_but_without(frames, CAM, {"band_max_overshoot_confident": 10.0}, 4)
+    # (pair_colour_min_interior rejects some of these pairs too, the pipe's colour beyond a
+    # border: off for "old")
+    _assert_no_wrong_but_without(frames, CAM, {"band_max_overshoot_confident": 10.0,
+                                               "pair_colour_min_interior": -255.0}, 4)
 
 
 def test_no_pipe_invented_on_one_tile_at_320x240_seed_2():
@@ -816,8 +822,11 @@ def test_a_mixed_polarity_pair_must_be_salient(width, ks):
     cam = CameraModel.default(width, width * 3 // 4)
     frames = _bench_frames(ks, cam, seed=2)
     # (mixed_polarity_max_sharpness rejects one of the 320x240 pairs too: off for "old")
+    # (pair_colour_min_interior rejects some of these pairs too, the pipe's colour beyond a
+    # border: off for "old")
     _assert_no_wrong_but_without(frames, cam, {"band_check_mixed_polarity": False,
-                                               "mixed_polarity_max_sharpness": 10.0}, 2)
+                                               "mixed_polarity_max_sharpness": 10.0,
+                                               "pair_colour_min_interior": -255.0}, 2)
 
 
 def test_no_pipe_invented_between_grout_lines_on_the_colour_channel():
@@ -839,8 +848,11 @@ def test_a_grey_border_is_not_paired_with_a_soft_shadow_edge(width, seed, ks):
     frames = _bench_frames(ks, cam, seed=seed)
     assert all(res.truth.in_view for res in frames)
     # (pair_max_axis_tilt_deg rejects one of the 320x240 pairs too: off for "old")
+    # (pair_colour_min_interior rejects some of these pairs too, the pipe's colour beyond a
+    # border: off for "old")
     _assert_no_wrong_but_without(frames, cam, {"grey_pair_min_sharpness": 0.0,
-                                               "pair_max_axis_tilt_deg": 90.0}, len(ks))
+                                               "pair_max_axis_tilt_deg": 90.0,
+                                               "pair_colour_min_interior": -255.0}, len(ks))
 
 
 @pytest.mark.parametrize("width, seed, ks", [(320, 3, (148, 969, 1184, 1394)), (640, 2, (801,))])
@@ -855,8 +867,11 @@ def test_a_border_is_not_paired_with_a_faint_floor_edge_beside_the_pipe(width, s
     cam = CameraModel.default(width, width * 3 // 4)
     frames = _bench_frames(ks, cam, seed=seed)
     assert all(res.truth.in_view for res in frames)
+    # (pair_colour_min_interior rejects some of these pairs too, the pipe's colour beyond a
+    # border: off for "old")
     _assert_no_wrong_but_without(frames, cam, {"mixed_polarity_min_step_ratio": 0.0,
-                                               "mixed_polarity_max_sharpness": 10.0}, len(ks))
+                                               "mixed_polarity_max_sharpness": 10.0,
+                                               "pair_colour_min_interior": -255.0}, len(ks))
 
 
 @pytest.mark.parametrize("width, seed, ks", [(640, 3, (486, 1088, 1309)), (320, 3, (4, 42, 708)),
@@ -870,7 +885,10 @@ def test_a_mixed_polarity_pair_has_no_border_as_sharp_as_a_grout_line(width, see
     # those at the light cone's edge in turbid water, blurred (wrong or false before, 7 of 7)
     cam = CameraModel.default(width, width * 3 // 4)
     frames = _bench_frames(ks, cam, seed=seed)
-    _assert_no_wrong_but_without(frames, cam, {"mixed_polarity_max_sharpness": 10.0}, len(ks))
+    # (pair_colour_min_interior rejects some of these pairs too, the pipe's colour beyond a
+    # border: off for "old")
+    _assert_no_wrong_but_without(frames, cam, {"mixed_polarity_max_sharpness": 10.0,
+                                               "pair_colour_min_interior": -255.0}, len(ks))
 
 
 @pytest.mark.parametrize("width, ks", [(320, (194, 429, 625, 1011, 1318)), (640, (184, 350))])
@@ -882,7 +900,10 @@ def test_the_borders_of_a_pair_converge_no_faster_than_a_pipe(width, ks):
     cam = CameraModel.default(width, width * 3 // 4)
     frames = _bench_frames(ks, cam, seed=3)
     assert all(res.truth.in_view for res in frames)
-    _assert_no_wrong_but_without(frames, cam, {"pair_max_axis_tilt_deg": 90.0}, len(ks))
+    # (pair_colour_min_interior rejects some of these pairs too, the pipe's colour beyond a
+    # border: off for "old")
+    _assert_no_wrong_but_without(frames, cam, {"pair_max_axis_tilt_deg": 90.0,
+                                               "pair_colour_min_interior": -255.0}, len(ks))
 
 
 def test_axis_tilt_of_two_lines():
@@ -940,3 +961,15 @@ def test_two_grout_line_sides_are_not_a_coloured_pair():
     frames = _bench_frames((1213,), CAM, seed=2)
     assert frames[0].truth.in_view and not frames[0].truth.fully_in_view
     _assert_no_wrong_but_without(frames, CAM, {"thin_line_colour_min_interior": -255.0}, 1)
+
+
+@pytest.mark.parametrize("width, ks", [(640, (28, 1375)), (320, (80, 155, 983))])
+def test_a_grey_pair_with_the_pipe_colour_beyond_a_border_is_rejected(width, ks):
+    # tiled floor and gravel (benchmark seed 2): a close pipe's border paired with a grout
+    # line or a line of stones beside the pipe, confidence 0.5-1.0 (640x480: 0.9 m, tiles;
+    # 320x240), and a tile with no pipe in view (320x240, frame 983). The band is floor:
+    # in the colour-opponent channel its centre is 60-155 DN less red than the floor beyond
+    # one border, where the pipe is (wrong or false before, 5 of 5)
+    cam = CameraModel.default(width, width * 3 // 4)
+    frames = _bench_frames(ks, cam, seed=2)
+    _assert_no_wrong_but_without(frames, cam, {"pair_colour_min_interior": -255.0}, len(ks))

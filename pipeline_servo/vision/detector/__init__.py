@@ -77,7 +77,10 @@ keeps Canny + ``cv2.HoughLines`` at its heart and adds what makes it reliable:
    ``-thin_line_colour_min_interior``) is exempt from the two thin-line rules
    (``thin_partner_*``, ``band_max_overshoot_confident``): in clear water a pipe's lit side
    against a bright floor is a weak, sharp step whose dark rim or shadow overshoots like a
-   grout line's side, but the pipe is red-brown and the floor is not.
+   grout line's side, but the pipe is red-brown and the floor is not. Conversely, in a
+   full search a grey pair whose band's centre is more than ``-pair_colour_min_interior``
+   less red than the floor beyond either border is rejected: the pipe lies beyond that
+   border and the band is floor (a border paired with a grout line or stones beside it).
    If only one good border was found, a
    **partner search** repeats the Hough within ``max_pair_angle_deg`` of it with a lower vote
    threshold (short or weak second border). The two borders of the pair chosen are then

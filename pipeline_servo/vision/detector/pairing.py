@@ -11,8 +11,9 @@ neither border the side of a thin line (:func:`is_thin_line_side`), sharpness, t
 the coloured interior (:func:`coloured_interior`), on the grey channel a step that keeps its
 sign (else :func:`colour_steps_consistent`). On colour input a grey pair with the pipe's colour
 between its borders (:func:`coloured_pair`) is not rejected as a border paired with a thin
-line's side (``colour_vetoes_thin_line``). The full search, the projection search and the
-tracker call it.
+line's side (``colour_vetoes_thin_line``), and in a full search a grey pair with the pipe's
+colour beyond a border is rejected (:func:`colour_outside`). The full search, the projection
+search and the tracker call it.
 """
 
 from __future__ import annotations
@@ -196,6 +197,23 @@ def coloured_pair(fr: Frame, m1: Measured, m2: Measured) -> bool:
     return min(d_1, d_2) >= p.thin_line_colour_min_interior
 
 
+def colour_outside(fr: Frame, m1: Measured, m2: Measured) -> bool:
+    """A grey pair whose band is much less coloured than the floor beyond a border.
+
+    :func:`interior_contrast` on the colour-opponent channel (1/4, 1/2, 3/4 of the way
+    across, ``colour_polarity`` sign) below ``pair_colour_min_interior`` for either border:
+    the red-brown pipe lies beyond that border and the band is floor (a pipe's border
+    paired with a grout line or a line of stones beside the pipe). ``False`` on a colour
+    channel (its pairs pass :func:`coloured_interior`) and on mono input.
+    """
+    p = fr.params
+    if p.pair_colour_min_interior <= -255.0 or fr.polarity or fr.colour is None:
+        return False
+    d_1, d_2 = interior_contrast(fr, fr.colour.image_f(), float(p.colour_polarity or 1),
+                                 m1, m2, (0.25, 0.5, 0.75))
+    return min(d_1, d_2) < p.pair_colour_min_interior
+
+
 def inside_steps(m1: Measured, m2: Measured) -> tuple[float, float]:
     """Each border's step towards the other border (inside minus outside of the pair).
 
@@ -283,6 +301,9 @@ def best_pair(
         if mixed and max(m1.sharpness, m2.sharpness) > p.mixed_polarity_max_sharpness:
             fr.count("rejected_sharp_mixed_pair")
             continue  # the side of a thin line (grout, stones) in a pair of mixed polarity
+        if track is None and colour_outside(fr, m1, m2):
+            fr.count("rejected_colour_outside")
+            continue  # the pipe's colour lies beyond a border: the band is floor
         # the tests of every pair run when a pipe is acquired (full search, no track): the
         # tracker then follows that pair (tracked width, predicted borders)
         acquire = track is None and (p.band_max_inside_texture < 100.0

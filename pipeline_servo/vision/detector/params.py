@@ -254,6 +254,15 @@ class DetectorParams:
         "seed 2, 640x480, frame 1213, -48 DN, wrong without this test; a pipe's centre is "
         "redder than the floor unless a field joint and its shaded half cover it (seed 4, "
         "frame 1118: -5 DN); -255 = off")
+    pair_colour_min_interior: float = _p(
+        -60.0, -255.0, 255.0, "colour input, full search: a grey pair is rejected when the "
+        "colour-opponent channel at its band's centre (1/4, 1/2, 3/4 of the way across, median "
+        "over 16 stations) is more than this [DN, colour_polarity sign] below the floor "
+        "far_window_px beyond either border (pairing.colour_outside): the red-brown pipe is "
+        "beyond that border and the band is floor, a pipe's border paired with a grout line "
+        "or a line of stones beside it. Benchmark seeds 1-4, final grey pairs at both sizes: "
+        "every correct one at -43 DN or more (8 of 4603 below -25), 18 wrong or false ones at "
+        "-62 to -155 (11 on tiles, 7 on gravel), all rejected by it; -255 = off")
     thin_partner_step_ratio: float = _p(
         0.4, 0.0, 1.0, "see thin_partner_sharpness: max step ratio weaker / stronger border")
     mixed_polarity_min_step_ratio: float = _p(
