@@ -704,8 +704,11 @@ def test_a_sharp_border_beside_a_soft_shadow_edge_is_no_thin_line_side():
     frames = _bench_frames((130, 1262), CAM)
     assert all(res.truth.fully_in_view for res in frames)
     off = {"projection_search": False}
+    # (thin_line_twin_support_ratio keeps these borders too, their shadow edges are shorter:
+    # off for "old")
+    old = {"thin_line_twin_sharpness_ratio": 0.0, "thin_line_twin_support_ratio": 0.0}
     found = {name: _correct_detections(frames, {**off, **kw}, name)
-             for name, kw in (("new", {}), ("old", {"thin_line_twin_sharpness_ratio": 0.0}))}
+             for name, kw in (("new", {}), ("old", old))}
     assert found["new"] == 2 and found["old"] == 0, found  # the test can fail
 
 
@@ -973,3 +976,16 @@ def test_a_grey_pair_with_the_pipe_colour_beyond_a_border_is_rejected(width, ks)
     cam = CameraModel.default(width, width * 3 // 4)
     frames = _bench_frames(ks, cam, seed=2)
     _assert_no_wrong_but_without(frames, cam, {"pair_colour_min_interior": -255.0}, len(ks))
+
+
+@pytest.mark.parametrize("seed, ks", [(2, (322,)), (4, (929, 1395))])
+def test_a_shorter_edge_beside_a_border_is_no_thin_line_twin(seed, ks):
+    # gravel, clear and moderately turbid water, pipe fully in view at 1.0-1.6 m (benchmark
+    # seeds 2 and 4, 640x480): an opposite-polarity edge 3-6 px beside a true border (the
+    # outer edge of the pipe's shadow, stones) with 0.38-0.55 of its support made the border
+    # a thin line's side, and the pipe was lost or paired wrongly (correct before: 0 of 3)
+    frames = _bench_frames(ks, CAM, seed=seed)
+    assert all(res.truth.fully_in_view for res in frames)
+    found = {"new": _correct_at(frames, CAM, {}),
+             "old": _correct_at(frames, CAM, {"thin_line_twin_support_ratio": 0.0})}
+    assert found["new"] == len(ks) and found["old"] == 0, found  # the test can fail

@@ -29,7 +29,9 @@ keeps Canny + ``cv2.HoughLines`` at its heart and adds what makes it reliable:
    sharpness in ``[min_sharpness, max_sharpness]`` (soft shadow edges are too soft, the sides of
    thin grout lines or ropes too sharp for their step), the far-window step (12–20 px: a border's
    step persists, a thin line's does not), opposite-polarity twins closer than
-   ``thin_line_max_px`` (both sides of a thin line), lines along the image border. Pixel
+   ``thin_line_max_px`` (both sides of a thin line; at 640 px width and more the twin must
+   have ``thin_line_twin_support_ratio`` of the line's support: a pipe's shadow edge or
+   stones beside its border are shorter), lines along the image border. Pixel
    distances tuned at 640 px width (side and far windows, NMS distance, band step) are scaled
    with the image width (``pixel_scale_width``; the near side window not below
    ``side_window_min_px``): at 320×240 a pipe's dark rim and its lit inside fit within the

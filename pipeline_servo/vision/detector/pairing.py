@@ -41,12 +41,16 @@ if TYPE_CHECKING:
     from pipeline_servo.vision.detector.tracking import Track
 
 
-def is_thin_line_side(p: DetectorParams, m: Measured, cands: list[Measured]) -> bool:
+def is_thin_line_side(p: DetectorParams, m: Measured, cands: list[Measured],
+                      px_scale: float = 1.0) -> bool:
     """Whether ``m`` has an opposite-polarity twin within ``thin_line_max_px`` (see params).
 
     The twin must be at least ``thin_line_twin_sharpness_ratio`` as sharp as ``m``: both
     sides of a thin line have the same blur; a pipe border's soft shadow edge beside it is
-    no twin (but the border is the shadow edge's sharp twin, so that edge is rejected).
+    no twin (but the border is the shadow edge's sharp twin, so that edge is rejected). On
+    images at least ``pixel_scale_width`` wide (``px_scale`` ≥ 1) it must also have
+    ``thin_line_twin_support_ratio`` of ``m``'s support: both sides of a thin line run its
+    whole length.
     """
     if p.thin_line_max_px <= 0:
         return False
@@ -62,6 +66,8 @@ def is_thin_line_side(p: DetectorParams, m: Measured, cands: list[Measured]) -> 
             continue
         if k.sharpness < p.thin_line_twin_sharpness_ratio * m.sharpness:
             continue  # a soft shadow or shading edge beside a sharp edge, not a thin line
+        if px_scale >= 1.0 and k.support < p.thin_line_twin_support_ratio * m.support:
+            continue  # a shorter edge beside the border (its shadow, stones), not a thin line
         same_dir = float(k.line[:2] @ m.line[:2]) > 0
         if (k.step if same_dir else -k.step) * m.step < 0:
             return True
@@ -240,7 +246,7 @@ def best_pair(
     ``proj_max_outer_return``, ``proj_interior_ratio``).
     """
     p = fr.params
-    good = [m for m in cands if m.ok and not is_thin_line_side(p, m, cands)]
+    good = [m for m in cands if m.ok and not is_thin_line_side(p, m, cands, fr.px_scale)]
     pairs: list[tuple[float, Measured, Measured]] = []
     for i in range(len(good)):
         for j in range(i + 1, len(good)):

@@ -143,6 +143,16 @@ class DetectorParams:
         "alike (tiles, benchmark at 640×480: ratio ≥ 0.5), while a sharp pipe border next to "
         "the soft edge of its own shadow or of shading has a twin 0.15–0.4 as sharp; 0 = "
         "every twin counts")
+    thin_line_twin_support_ratio: float = _p(
+        0.6, 0.0, 1.0, "images at least pixel_scale_width wide: an opposite-polarity twin "
+        "counts (thin_line_max_px) only if its support is at least this fraction of the "
+        "line's: both sides of one thin line run its whole visible length, while the outer "
+        "edge of a pipe's shadow beside its border, or a chain of stones there, is shorter "
+        "(benchmark seeds 2-4 at 640x480: twins 3-8 px away with 0.38-0.55 of the true "
+        "border's support removed it; with this test 5 more pipes correct, 2 of them wrong before, "
+        "no detection lost or made wrong on seeds 1-4). Off below that width: at 320x240 it "
+        "found 7 more pipes on seeds 1-3 but made 2 detections wrong (seed 1 frame 1458, "
+        "seed 3 frame 464); 0 = off")
     reject_enclosing_pairs: bool = _p(
         True, None, None, "reject a pair that encloses another good near-parallel line (the "
         "pair would be a border and a shadow edge around the other border)")
