@@ -621,6 +621,19 @@ def test_projection_search_snr_threshold_finds_fainter_pipes():
     assert found["new"] >= 3 and found["old"] == 0, found  # the test can fail
 
 
+def test_projection_borders_need_only_a_far_pipes_contrast():
+    # far pipes at 3.6-3.9 m on gravel and sand in moderately turbid water (benchmark seeds 1
+    # and 4, 640x480): a border differs from the floor by only 4-5 DN in the minus-blue
+    # channel; with min_step_contrast (5 DN) as the projection borders' contrast floor it
+    # failed the per-line test (seed 1 frame 853, seed 4 frame 1108) or its pair's confidence
+    # stayed under min_confidence (seed 4 frame 672)
+    frames = _bench_frames((853,), CAM, seed=1) + _bench_frames((672, 1108), CAM, seed=4)
+    assert all(res.truth.fully_in_view for res in frames)
+    found = {name: _correct_detections(frames, kw, name)
+             for name, kw in (("new", {}), ("old", {"proj_min_step_contrast": 5.0}))}
+    assert found == {"new": 3, "old": 0}, found  # the test can fail
+
+
 def test_projection_search_is_off_at_320x240():
     # gravel in moderately turbid water at 320x240 (benchmark frames): there the colour
     # channel's borders are located only to 2-5 px, and the projection search (if run) reports
@@ -746,7 +759,10 @@ def test_projection_borders_keep_the_strip_line_when_it_is_better_supported():
     frames = _bench_frames((1223, 1311), CAM)
     assert all(res.truth.fully_in_view for res in frames)
     found = {name: _correct_detections(frames, kw, name)
-             for name, kw in (("new", {}), ("old", {"proj_keep_strip_line": False}))}
+             # (with proj_min_step_contrast the refit finds frame 1223's pipe 3.2 px off: 5 DN
+             # for "old", as before it)
+             for name, kw in (("new", {}), ("old", {"proj_keep_strip_line": False,
+                                                    "proj_min_step_contrast": 5.0}))}
     assert found["new"] == 2 and found["old"] == 0, found  # the test can fail
     # a projection pair too narrow for the band tests (two lines 11-15 px apart inside a pipe
     # that is partly in view, gravel, 640x480) is not accepted: it passed them untested

@@ -103,10 +103,12 @@ keeps Canny + ``cv2.HoughLines`` at its heart and adds what makes it reliable:
    inside as strong as the weaker border (:func:`~.projection.projection_pairs`).
    The ``proj_max_candidates`` best are refined border by border on strip projections at
    full resolution (fine angle and offset, :func:`~.polish.strip_refine`), measured
-   with ``proj_stations`` long-averaged profiles and the per-line tests (refitted, and with
-   ``proj_keep_strip_line`` also on the strip line itself, the better supported passing
-   measurement taken), and paired with every pair test of step 6 and of the colour channel
-   (the interior test with ``proj_interior_ratio``, across the band with
+   with ``proj_stations`` long-averaged profiles and the per-line tests (with the contrast
+   floor ``proj_min_step_contrast``, also in the pair's confidence: a far pipe's borders
+   differ from the floor by 4-6 DN, and the projection SNR already tells them from texture;
+   refitted, and with ``proj_keep_strip_line`` also on the strip line itself, the better
+   supported passing measurement taken), and paired with every pair test of step 6 and of
+   the colour channel (the interior test with ``proj_interior_ratio``, across the band with
    ``proj_interior_across``), the band-profile tests whatever the
    confidence (a pair too narrow for them, ``≤ 4 band_step_px``, is rejected), and the
    outer-return test (``proj_max_outer_return``, :func:`~.band.outer_return`: beyond

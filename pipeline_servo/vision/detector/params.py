@@ -336,6 +336,15 @@ class DetectorParams:
         "profile over the robust spread (1.48 MAD) of the steps of all projections "
         "(benchmark at 640×480: 4 gave 2 false and 2 more wrong detections, 4.5–6 none)")
     proj_max_candidates: int = _p(3, 1, 20, "candidate pairs of the projection search refined")
+    proj_min_step_contrast: float = _p(
+        3.5, 0.0, 255.0, "min_step_contrast of a projection border [DN], in its per-line test "
+        "and in its pair's confidence (which reaches 1 at 1.5 times it): a far pipe at 3.5-4 m "
+        "in moderately turbid water differs from the floor by only 4-6 DN in the minus-blue "
+        "channel, and min_step_contrast (5 DN, set against the faint texture edges a Canny "
+        "line can follow) rejected its borders; a projection border has already passed "
+        "proj_min_snr robust spreads along its whole length, a texture edge does not "
+        "(benchmark seeds 1-4 at 640×480: 15 more correct, 3 of them far pipes, the same false "
+        "and wrong detections with any value from 2.5 to 4; 5 = as min_step_contrast)")
     proj_interior_ratio: float = _p(
         0.2, 0.0, 2.0, "colour_interior_ratio of a projection pair: in the minus-blue channel "
         "a far pipe's lit centre is nearer the floor's level than its dark rims, whose step "

@@ -5,11 +5,13 @@ A thin, faint pipe on a textured floor gives no Canny edge chain. :func:`radon` 
 image size), :func:`projection_pairs` finds pairs of opposite steps in the projections,
 :func:`detect_projection` refines the best candidates border by border on strip projections
 (:func:`~.polish.strip_refine`), measures them (:func:`measure_projected`) and pairs them
-with :func:`~.pairing.best_pair` (``projected=True``).
+with :func:`~.pairing.best_pair` (``projected=True``); in both, a border's contrast floor is
+``proj_min_step_contrast`` instead of ``min_step_contrast``.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 from typing import Any
@@ -145,6 +147,10 @@ def detect_projection(fr: Frame) -> Detection | None:
     p = fr.params
     phis, P, level, (H, W) = radon(fr)
     cands = projection_pairs(fr, P, H, W)
+    if p.proj_min_step_contrast != p.min_step_contrast:
+        # the borders' contrast floor (per-line test, pair confidence): proj_min_step_contrast
+        fr = dataclasses.replace(fr, params=dataclasses.replace(
+            p, min_step_contrast=p.proj_min_step_contrast))
     step = p.proj_angle_step_deg
     chosen: list[tuple[float, int, float, float, float]] = []
     for c in cands:
