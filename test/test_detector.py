@@ -634,6 +634,18 @@ def test_projection_borders_need_only_a_far_pipes_contrast():
     assert found == {"new": 3, "old": 0}, found  # the test can fail
 
 
+def test_a_strong_projection_border_must_be_found_along_the_whole_line():
+    # close pipes (0.8-1.6 m, benchmark frames at 640x480, seed 2: murky water, seed 4:
+    # moderate), the Canny/Hough searches pair nothing: a projection pair with a border of
+    # 20-70 DN found at only 6-8 of its 12 stations (the edge of a growth patch inside the
+    # pipe, or a border that leaves the image), the pair 3-80 px off the truth. A faint far
+    # pipe's border loses stations to the floor's texture; a strong one is found wherever it
+    # exists (wrong before, 4 of 4)
+    frames = _bench_frames((285, 685, 1317), CAM, seed=2) + _bench_frames((1395,), CAM, seed=4)
+    assert all(res.truth.in_view for res in frames)
+    _assert_no_wrong_but_without(frames, CAM, {"proj_strong_step": 255.0}, 4)
+
+
 def test_projection_search_is_off_at_320x240():
     # gravel in moderately turbid water at 320x240 (benchmark frames): there the colour
     # channel's borders are located only to 2-5 px, and the projection search (if run) reports
@@ -641,7 +653,9 @@ def test_projection_search_is_off_at_320x240():
     cam = CameraModel.default(320, 240)
     frames = _bench_frames((548, 635, 741, 1126), cam)
     assert all(res.truth.in_view for res in frames)
-    _assert_no_wrong_but_without(frames, cam, {"proj_min_image_width": 0}, 3)
+    # (proj_strong_step rejects one of these pairs too: off for "old")
+    _assert_no_wrong_but_without(frames, cam, {"proj_min_image_width": 0,
+                                               "proj_strong_step": 255.0}, 3)
 
 
 def test_projection_search_invents_no_pipe_on_no_pipe_frames():

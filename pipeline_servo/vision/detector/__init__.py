@@ -106,6 +106,8 @@ keeps Canny + ``cv2.HoughLines`` at its heart and adds what makes it reliable:
    with ``proj_stations`` long-averaged profiles and the per-line tests (with the contrast
    floor ``proj_min_step_contrast``, also in the pair's confidence: a far pipe's borders
    differ from the floor by 4-6 DN, and the projection SNR already tells them from texture;
+   a border of ``proj_strong_step`` or more needs the support ``proj_strong_min_support``:
+   a strong edge found at few stations follows the line over part of its length only;
    refitted, and with ``proj_keep_strip_line`` also on the strip line itself, the better
    supported passing measurement taken), and paired with every pair test of step 6 and of
    the colour channel (the interior test with ``proj_interior_ratio``, across the band with

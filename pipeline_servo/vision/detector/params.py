@@ -383,6 +383,19 @@ class DetectorParams:
         "(0.5: nearer the band's level): outside a pipe lies the floor, while a border paired "
         "with the edge of a growth patch inside a pipe partly in view has the pipe again beyond "
         "the patch (10 = off)")
+    proj_strong_step: float = _p(
+        20.0, 0.0, 255.0, "a projection border whose step is at least this [DN] must have "
+        "the support proj_strong_min_support (255 = off): the stations of a faint border "
+        "lose its edge to the floor's texture (far pipes, 4-10 DN: support 0.4-0.8), but a "
+        "strong step is found at every station where it exists, so a strong border found at "
+        "fewer of them follows an edge over part of the line only: a close pipe's border "
+        "paired with the edge of a growth patch inside the pipe, or a border that leaves the "
+        "image (benchmark seeds 1-4 at 640×480: projection borders of 20 DN or more have "
+        "support 0.83-1 in correct pairs, 0.5-0.67 in 4 wrong ones of close pipes, which it "
+        "removes; 15 DN loses 2 correct pipes in murky water)")
+    proj_strong_min_support: float = _p(
+        0.7, 0.0, 1.0, "see proj_strong_step: the support a strong projection border needs "
+        "(of proj_stations = 12 stations, 9; every correct strong border had 10 or more)")
     proj_keep_strip_line: bool = _p(
         True, None, None, "a projection border is also measured on the strip-refined line "
         "itself (no refit), and that measurement is taken when it passes the per-line tests "

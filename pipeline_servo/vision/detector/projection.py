@@ -188,7 +188,9 @@ def measure_projected(fr: Frame, ln: Line) -> Measured | None:
     """Measure a strip-refined projection candidate and run the per-line tests.
 
     ``proj_stations`` profiles, each averaged along its share of the line, the edge
-    located on the smoothed gradient (:func:`measure_batch`).
+    located on the smoothed gradient (:func:`measure_batch`). A border whose step reaches
+    ``proj_strong_step`` must also have the support ``proj_strong_min_support``: a faint
+    border loses stations to the floor's texture, a strong one only where it ends.
     """
     p = fr.params
     seg = chord(fr.camera, ln, margin=0.0)
@@ -206,6 +208,10 @@ def measure_projected(fr: Frame, ln: Line) -> Measured | None:
         m = measure_batch(fr, [ln], p.proj_stations, p.proj_measure_search_px * sc, 3,
                           along, refit=refit, **kw)
         out = measured_from(fr, m) if m is not None else []
+        if out and out[0].ok and (out[0].abs_step >= p.proj_strong_step
+                                  and out[0].support < p.proj_strong_min_support):
+            fr.count("rejected_partial_strong_border")
+            out = [dataclasses.replace(out[0], ok=False)]
         if out and (best is None or (out[0].ok and (not best.ok
                                                     or out[0].support > best.support))):
             best = out[0]
