@@ -617,7 +617,10 @@ def test_projection_search_snr_threshold_finds_fainter_pipes():
     frames = _bench_frames((162, 752, 882, 1241), CAM)
     assert all(res.truth.fully_in_view for res in frames)
     found = {name: _correct_detections(frames, kw, name)
-             for name, kw in (("new", {}), ("old", {"proj_min_snr": 6.0}))}
+             # (flattening the light cone's shading lowers the noise these steps are measured
+             # against, so proj_min_snr 6 finds them too: off for "old", as before it)
+             for name, kw in (("new", {}), ("old", {"proj_min_snr": 6.0,
+                                                    "proj_flatten_px": 0.0}))}
     assert found["new"] >= 3 and found["old"] == 0, found  # the test can fail
 
 
@@ -643,7 +646,22 @@ def test_a_strong_projection_border_must_be_found_along_the_whole_line():
     # exists (wrong before, 4 of 4)
     frames = _bench_frames((285, 685, 1317), CAM, seed=2) + _bench_frames((1395,), CAM, seed=4)
     assert all(res.truth.in_view for res in frames)
-    _assert_no_wrong_but_without(frames, CAM, {"proj_strong_step": 255.0}, 4)
+    # (flattening the light cone's shading finds frame 1395's pipe: off for "old", as before)
+    _assert_no_wrong_but_without(frames, CAM, {"proj_strong_step": 255.0,
+                                               "proj_flatten_px": 0.0}, 4)
+
+
+def test_projection_noise_is_the_floors_not_the_light_cones():
+    # far pipes at 3.7-4.0 m on gravel and sand in moderately turbid water, two near the
+    # image's edge (benchmark seeds 1 and 4, 640x480): without flattening the light cone's
+    # shading (proj_flatten_px 0) it dominated the robust spread the projection steps are
+    # measured against, and each pipe's weaker border stood at 4.5-4.8 spreads, under
+    # proj_min_snr; flattened, at 5.4-5.7
+    frames = _bench_frames((60, 856), CAM, seed=1) + _bench_frames((75,), CAM, seed=4)
+    assert all(res.truth.fully_in_view for res in frames)
+    found = {name: _correct_detections(frames, kw, name)
+             for name, kw in (("new", {}), ("old", {"proj_flatten_px": 0.0}))}
+    assert found == {"new": 3, "old": 0}, found  # the test can fail
 
 
 def test_projection_search_is_off_at_320x240():

@@ -98,7 +98,9 @@ keeps Canny + ``cv2.HoughLines`` at its heart and adds what makes it reliable:
    the per-line tests (edge points of 5-sample profiles scatter over the stones). Instead:
    projections ``P(φ, ρ)`` (mean along the line; :func:`~.projection.radon`) of the
    ``proj_weights`` channel (minus blue) on the pyramid level about ``proj_width_px`` wide, every
-   ``proj_angle_step_deg``; a step filter along ``ρ``; pairs of opposite-sign steps of
+   ``proj_angle_step_deg``, the light cone's shading removed first (``proj_flatten_px``: it
+   varies along each line and dominated the noise the steps are measured against); a step
+   filter along ``ρ``; pairs of opposite-sign steps of
    ``proj_min_snr`` robust spreads, ``min_width_px``–``max_width_px`` apart, with no step
    inside as strong as the weaker border (:func:`~.projection.projection_pairs`).
    The ``proj_max_candidates`` best are refined border by border on strip projections at

@@ -329,6 +329,20 @@ class DetectorParams:
     proj_border_px: int = _p(
         4, 0, 20, "rows and columns next to the level's border that are not projected (image "
         "border effects) [px of the level]")
+    proj_flatten_px: float = _p(
+        48.0, 0.0, 200.0, "the projected level image minus its Gaussian blur of this sigma "
+        "[px of the level, about proj_width_px wide] (0 = off): the light cone's shading "
+        "(in the minus-blue channel the image's edges are up to 25 DN brighter than its "
+        "centre) varies along every projection line, so the step filter's robust spread, "
+        "the noise proj_min_snr is measured against, was mostly the shading's slope, not the "
+        "floor's texture (far pipes' weaker borders at 3.8-4.8 spreads), and lines clipped by "
+        "the image's corners average another part of the cone than their neighbours (steps "
+        "at the image's top and bottom that took candidate slots). A far pipe is 8-12 px "
+        "wide at the level, far narrower than the blur. Benchmark seeds 1-4 at 640×480: "
+        "15 more correct (3 of them far pipes in moderate water, most others in murky "
+        "water), no more false or wrong, the same wrong with 64 (fewer correct); 40 gave 1 "
+        "more wrong, 24 four more (close pipes' borders paired with growth edges inside "
+        "them, murky pipes 3.5 px off)")
     proj_step_px: int = _p(
         2, 1, 10, "half-width of the step filter on a projection profile [px of the level]")
     proj_min_snr: float = _p(

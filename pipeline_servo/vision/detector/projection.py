@@ -1,7 +1,8 @@
 """Projection search: the fallback when the Canny/Hough searches find no pair (step 7).
 
 A thin, faint pipe on a textured floor gives no Canny edge chain. :func:`radon` projects the
-``proj_weights`` channel's coarse pyramid level along lines (:func:`radon_geometry`, cached per
+``proj_weights`` channel's coarse pyramid level, its light-cone shading removed
+(:func:`flatten`), along lines (:func:`radon_geometry`, cached per
 image size), :func:`projection_pairs` finds pairs of opposite steps in the projections,
 :func:`detect_projection` refines the best candidates border by border on strip projections
 (:func:`~.polish.strip_refine`), measures them (:func:`measure_projected`) and pairs them
@@ -57,9 +58,32 @@ def radon_geometry(
     return phis, mats, counts
 
 
+def flatten(f: NDArray[np.float32], border: int, sigma: float) -> NDArray[np.float32]:
+    """``f`` minus its smooth shading (``proj_flatten_px``), plus the mean of the part projected.
+
+    The shading is ``f`` blurred by a Gaussian of ``sigma`` px, normalised over the image
+    without ``border`` px along its edges (the part that is projected, so the blur does not
+    mix in the zeroed border), computed on the image reduced ``sigma // 8`` times (0.4 ms
+    instead of 4 at 160×120; the same detections on the benchmark). A new array.
+    """
+    H, W = f.shape
+    mask = np.zeros((H, W), np.float32)
+    mask[border:H - border, border:W - border] = 1.0
+    k = max(1, int(sigma // 8))  # the shading is smooth: blurred on an image k times smaller
+    size = (math.ceil(W / k), math.ceil(H / k))
+    g_f = cv2.GaussianBlur(cv2.resize(f * mask, size, interpolation=cv2.INTER_AREA), (0, 0),
+                           sigma / k, borderType=cv2.BORDER_CONSTANT)
+    g_m = cv2.GaussianBlur(cv2.resize(mask, size, interpolation=cv2.INTER_AREA), (0, 0),
+                           sigma / k, borderType=cv2.BORDER_CONSTANT)
+    shade = cv2.resize(g_f / np.maximum(g_m, 1e-6), (W, H), interpolation=cv2.INTER_LINEAR)
+    mean = float((f * mask).sum() / max(float(mask.sum()), 1.0))
+    return (f - shade + mean).astype(np.float32)
+
+
 def radon(fr: Frame) -> tuple[NDArray[np.float64], NDArray[np.float64], int, tuple[float, float]]:
     """Projection profiles of the current channel's coarse level: ``(phis, P, level, (h, w))``.
 
+    The level image is flattened first (:func:`flatten`, ``proj_flatten_px``).
     ``P[i, j]``: mean of the level image along the line ``cos φ_i (x − c_x) + sin φ_i
     (y − c_y) = j − (D − 1)/2`` (``c`` the level's centre, ``D`` its diagonal + 2), ``nan``
     where the line inside the image is shorter than ``proj_min_line_fraction`` of the
@@ -74,6 +98,8 @@ def radon(fr: Frame) -> tuple[NDArray[np.float64], NDArray[np.float64], int, tup
     f = img.astype(np.float32)
     H, W = f.shape
     b = p.proj_border_px
+    if p.proj_flatten_px > 0:
+        f = flatten(f, b, p.proj_flatten_px)
     if b > 0:
         f[:b], f[H - b:], f[:, :b], f[:, W - b:] = 0.0, 0.0, 0.0, 0.0
     phis, mats, counts = radon_geometry(H, W, p.proj_angle_step_deg, b,
