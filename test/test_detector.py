@@ -620,8 +620,51 @@ def test_projection_search_snr_threshold_finds_fainter_pipes():
     frames = _bench_frames((162, 752, 882, 1241), CAM)
     assert all(res.truth.fully_in_view for res in frames)
     found = {name: _correct_detections(frames, kw, name)
-             for name, kw in (("new", {}), ("old", {"proj_min_snr": 6.0}))}
+             # (flattening the light cone's shading lowers the noise these steps are measured
+             # against, so proj_min_snr 6 finds them too: off for "old", as before it)
+             for name, kw in (("new", {}), ("old", {"proj_min_snr": 6.0,
+                                                    "proj_flatten_px": 0.0}))}
     assert found["new"] >= 3 and found["old"] == 0, found  # the test can fail
+
+
+def test_projection_borders_need_only_a_far_pipes_contrast():
+    # far pipes at 3.6-3.9 m on gravel and sand in moderately turbid water (benchmark seeds 1
+    # and 4, 640x480): a border differs from the floor by only 4-5 DN in the minus-blue
+    # channel; with min_step_contrast (5 DN) as the projection borders' contrast floor it
+    # failed the per-line test (seed 1 frame 853, seed 4 frame 1108) or its pair's confidence
+    # stayed under min_confidence (seed 4 frame 672)
+    frames = _bench_frames((853,), CAM, seed=1) + _bench_frames((672, 1108), CAM, seed=4)
+    assert all(res.truth.fully_in_view for res in frames)
+    found = {name: _correct_detections(frames, kw, name)
+             for name, kw in (("new", {}), ("old", {"proj_min_step_contrast": 5.0}))}
+    assert found == {"new": 3, "old": 0}, found  # the test can fail
+
+
+def test_a_strong_projection_border_must_be_found_along_the_whole_line():
+    # close pipes (0.8-1.6 m, benchmark frames at 640x480, seed 2: murky water, seed 4:
+    # moderate), the Canny/Hough searches pair nothing: a projection pair with a border of
+    # 20-70 DN found at only 6-8 of its 12 stations (the edge of a growth patch inside the
+    # pipe, or a border that leaves the image), the pair 3-80 px off the truth. A faint far
+    # pipe's border loses stations to the floor's texture; a strong one is found wherever it
+    # exists (wrong before, 4 of 4)
+    frames = _bench_frames((285, 685, 1317), CAM, seed=2) + _bench_frames((1395,), CAM, seed=4)
+    assert all(res.truth.in_view for res in frames)
+    # (flattening the light cone's shading finds frame 1395's pipe: off for "old", as before)
+    _assert_no_wrong_but_without(frames, CAM, {"proj_strong_step": 255.0,
+                                               "proj_flatten_px": 0.0}, 4)
+
+
+def test_projection_noise_is_the_floors_not_the_light_cones():
+    # far pipes at 3.7-4.0 m on gravel and sand in moderately turbid water, two near the
+    # image's edge (benchmark seeds 1 and 4, 640x480): without flattening the light cone's
+    # shading (proj_flatten_px 0) it dominated the robust spread the projection steps are
+    # measured against, and each pipe's weaker border stood at 4.5-4.8 spreads, under
+    # proj_min_snr; flattened, at 5.4-5.7
+    frames = _bench_frames((60, 856), CAM, seed=1) + _bench_frames((75,), CAM, seed=4)
+    assert all(res.truth.fully_in_view for res in frames)
+    found = {name: _correct_detections(frames, kw, name)
+             for name, kw in (("new", {}), ("old", {"proj_flatten_px": 0.0}))}
+    assert found == {"new": 3, "old": 0}, found  # the test can fail
 
 
 def test_projection_search_is_off_at_320x240():
@@ -631,7 +674,9 @@ def test_projection_search_is_off_at_320x240():
     cam = CameraModel.default(320, 240)
     frames = _bench_frames((548, 635, 741, 1126), cam)
     assert all(res.truth.in_view for res in frames)
-    _assert_no_wrong_but_without(frames, cam, {"proj_min_image_width": 0}, 3)
+    # (proj_strong_step rejects one of these pairs too: off for "old")
+    _assert_no_wrong_but_without(frames, cam, {"proj_min_image_width": 0,
+                                               "proj_strong_step": 255.0}, 3)
 
 
 def test_projection_search_invents_no_pipe_on_no_pipe_frames():
@@ -752,7 +797,10 @@ def test_projection_borders_keep_the_strip_line_when_it_is_better_supported():
     frames = _bench_frames((1223, 1311), CAM)
     assert all(res.truth.fully_in_view for res in frames)
     found = {name: _correct_detections(frames, kw, name)
-             for name, kw in (("new", {}), ("old", {"proj_keep_strip_line": False}))}
+             # (with proj_min_step_contrast the refit finds frame 1223's pipe 3.2 px off: 5 DN
+             # for "old", as before it)
+             for name, kw in (("new", {}), ("old", {"proj_keep_strip_line": False,
+                                                    "proj_min_step_contrast": 5.0}))}
     assert found["new"] == 2 and found["old"] == 0, found  # the test can fail
     # a projection pair too narrow for the band tests (two lines 11-15 px apart inside a pipe
     # that is partly in view, gravel, 640x480) is not accepted: it passed them untested

@@ -371,6 +371,20 @@ class DetectorParams:
     proj_border_px: int = _p(
         4, 0, 20, "rows and columns next to the level's border that are not projected (image "
         "border effects) [px of the level]")
+    proj_flatten_px: float = _p(
+        48.0, 0.0, 200.0, "the projected level image minus its Gaussian blur of this sigma "
+        "[px of the level, about proj_width_px wide] (0 = off): the light cone's shading "
+        "(in the minus-blue channel the image's edges are up to 25 DN brighter than its "
+        "centre) varies along every projection line, so the step filter's robust spread, "
+        "the noise proj_min_snr is measured against, was mostly the shading's slope, not the "
+        "floor's texture (far pipes' weaker borders at 3.8-4.8 spreads), and lines clipped by "
+        "the image's corners average another part of the cone than their neighbours (steps "
+        "at the image's top and bottom that took candidate slots). A far pipe is 8-12 px "
+        "wide at the level, far narrower than the blur. Benchmark seeds 1-4 at 640×480: "
+        "15 more correct (3 of them far pipes in moderate water, most others in murky "
+        "water), no more false or wrong, the same wrong with 64 (fewer correct); 40 gave 1 "
+        "more wrong, 24 four more (close pipes' borders paired with growth edges inside "
+        "them, murky pipes 3.5 px off)")
     proj_step_px: int = _p(
         2, 1, 10, "half-width of the step filter on a projection profile [px of the level]")
     proj_min_snr: float = _p(
@@ -378,6 +392,15 @@ class DetectorParams:
         "profile over the robust spread (1.48 MAD) of the steps of all projections "
         "(benchmark at 640×480: 4 gave 2 false and 2 more wrong detections, 4.5–6 none)")
     proj_max_candidates: int = _p(3, 1, 20, "candidate pairs of the projection search refined")
+    proj_min_step_contrast: float = _p(
+        3.5, 0.0, 255.0, "min_step_contrast of a projection border [DN], in its per-line test "
+        "and in its pair's confidence (which reaches 1 at 1.5 times it): a far pipe at 3.5-4 m "
+        "in moderately turbid water differs from the floor by only 4-6 DN in the minus-blue "
+        "channel, and min_step_contrast (5 DN, set against the faint texture edges a Canny "
+        "line can follow) rejected its borders; a projection border has already passed "
+        "proj_min_snr robust spreads along its whole length, a texture edge does not "
+        "(benchmark seeds 1-4 at 640×480: 15 more correct, 3 of them far pipes, the same false "
+        "and wrong detections with any value from 2.5 to 4; 5 = as min_step_contrast)")
     proj_interior_ratio: float = _p(
         0.2, 0.0, 2.0, "colour_interior_ratio of a projection pair: in the minus-blue channel "
         "a far pipe's lit centre is nearer the floor's level than its dark rims, whose step "
@@ -416,6 +439,19 @@ class DetectorParams:
         "(0.5: nearer the band's level): outside a pipe lies the floor, while a border paired "
         "with the edge of a growth patch inside a pipe partly in view has the pipe again beyond "
         "the patch (10 = off)")
+    proj_strong_step: float = _p(
+        20.0, 0.0, 255.0, "a projection border whose step is at least this [DN] must have "
+        "the support proj_strong_min_support (255 = off): the stations of a faint border "
+        "lose its edge to the floor's texture (far pipes, 4-10 DN: support 0.4-0.8), but a "
+        "strong step is found at every station where it exists, so a strong border found at "
+        "fewer of them follows an edge over part of the line only: a close pipe's border "
+        "paired with the edge of a growth patch inside the pipe, or a border that leaves the "
+        "image (benchmark seeds 1-4 at 640×480: projection borders of 20 DN or more have "
+        "support 0.83-1 in correct pairs, 0.5-0.67 in 4 wrong ones of close pipes, which it "
+        "removes; 15 DN loses 2 correct pipes in murky water)")
+    proj_strong_min_support: float = _p(
+        0.7, 0.0, 1.0, "see proj_strong_step: the support a strong projection border needs "
+        "(of proj_stations = 12 stations, 9; every correct strong border had 10 or more)")
     proj_keep_strip_line: bool = _p(
         True, None, None, "a projection border is also measured on the strip-refined line "
         "itself (no refit), and that measurement is taken when it passes the per-line tests "
