@@ -649,9 +649,11 @@ def test_a_strong_projection_border_must_be_found_along_the_whole_line():
     # exists (wrong before, 4 of 4)
     frames = _bench_frames((285, 685, 1317), CAM, seed=2) + _bench_frames((1395,), CAM, seed=4)
     assert all(res.truth.in_view for res in frames)
-    # (flattening the light cone's shading finds frame 1395's pipe: off for "old", as before)
+    # (flattening the light cone's shading finds frame 1395's pipe, and so does the Canny/Hough
+    # search when a shorter shadow edge is no thin-line twin: both off for "old", as before)
     _assert_no_wrong_but_without(frames, CAM, {"proj_strong_step": 255.0,
-                                               "proj_flatten_px": 0.0}, 4)
+                                               "proj_flatten_px": 0.0,
+                                               "thin_line_twin_support_ratio": 0.0}, 4)
 
 
 def test_projection_noise_is_the_floors_not_the_light_cones():
@@ -1034,6 +1036,8 @@ def test_a_shorter_edge_beside_a_border_is_no_thin_line_twin(seed, ks):
     # a thin line's side, and the pipe was lost or paired wrongly (correct before: 0 of 3)
     frames = _bench_frames(ks, CAM, seed=seed)
     assert all(res.truth.fully_in_view for res in frames)
+    # (the projection search on the flattened image finds frame 1395's pipe too: off for "old")
     found = {"new": _correct_at(frames, CAM, {}),
-             "old": _correct_at(frames, CAM, {"thin_line_twin_support_ratio": 0.0})}
+             "old": _correct_at(frames, CAM, {"thin_line_twin_support_ratio": 0.0,
+                                              "proj_flatten_px": 0.0})}
     assert found["new"] == len(ks) and found["old"] == 0, found  # the test can fail
