@@ -669,6 +669,27 @@ def test_projection_noise_is_the_floors_not_the_light_cones():
     assert found == {"new": 3, "old": 0}, found  # the test can fail
 
 
+def test_a_projection_border_is_supported_by_its_projection_snr():
+    # far pipes at 3.9-4.0 m on gravel in moderately turbid water (benchmark seed 2, 640x480):
+    # the strip-refined borders lie within 2 px of the truth, but the 12 stations found a
+    # 4-8 DN border at only 3-5 of them (support 0.25-0.42: the per-line test or the pair's
+    # confidence failed); the pairs stood at 5.0 and 6.6 robust spreads in the projections
+    frames = _bench_frames((181, 485), CAM, seed=2)
+    assert all(res.truth.fully_in_view for res in frames)
+    found = {name: _correct_detections(frames, kw, name)
+             for name, kw in (("new", {}), ("old", {"proj_full_support_snr": 0.0}))}
+    assert found == {"new": 2, "old": 0}, found  # the test can fail
+
+
+def test_a_border_supported_by_its_projection_keeps_the_strip_line():
+    # pipes at 2.1-2.7 m in murky water on sand and tiles (benchmark seeds 1 and 4, 640x480)
+    # whose borders pass only on their projection SNR (proj_full_support_snr): refitted on the
+    # few stations that found the soft edge, one border drifted 3-4.5 px off
+    frames = _bench_frames((460,), CAM, seed=1) + _bench_frames((594, 904), CAM, seed=4)
+    assert all(res.truth.in_view for res in frames)
+    _assert_no_wrong_but_without(frames, CAM, {"proj_weak_border_strip_line": False}, 3)
+
+
 def test_projection_search_is_off_at_320x240():
     # gravel in moderately turbid water at 320x240 (benchmark frames): there the colour
     # channel's borders are located only to 2-5 px, and the projection search (if run) reports

@@ -123,13 +123,16 @@ keeps Canny + ``cv2.HoughLines`` at its heart and adds what makes it reliable:
    a border of ``proj_strong_step`` or more needs the support ``proj_strong_min_support``:
    a strong edge found at few stations follows the line over part of its length only;
    refitted, and with ``proj_keep_strip_line`` also on the strip line itself, the better
-   supported passing measurement taken), and paired with every pair test of step 6 and of
-   the colour channel (the interior test with ``proj_interior_ratio``, across the band with
-   ``proj_interior_across``), the band-profile tests whatever the
-   confidence (a pair too narrow for them, ``≤ 4 band_step_px``, is rejected), and the
-   outer-return test (``proj_max_outer_return``, :func:`~.band.outer_return`: beyond
-   each border the floor's level, not the pipe again, as beyond a growth edge inside a pipe
-   partly in view).
+   supported passing measurement taken; a border's support is at least its pair's projection
+   SNR over ``proj_full_support_snr``: the stations lose a 4-6 DN edge to the texture, the
+   projection measured it along its whole length, and such a border, failing on its
+   stations alone, keeps its strip line, ``proj_weak_border_strip_line``), and paired
+   with every pair test of step 6 and of the colour channel (the interior test with
+   ``proj_interior_ratio``, across the band with ``proj_interior_across``), the band-profile
+   tests whatever the confidence (a pair too narrow for them, ``≤ 4 band_step_px``, is
+   rejected), and the outer-return test (``proj_max_outer_return``,
+   :func:`~.band.outer_return`: beyond each border the floor's level, not the pipe again, as
+   beyond a growth edge inside a pipe partly in view).
 8. **Tracking** (``tracking``): the borders are predicted with constant velocity; the predicted
    borders are first re-measured directly (``track_direct``, search ``±track_search_px``, no
    Canny/Hough); when that fails, Canny + Hough run in a band of ``±track_roi_px`` around each

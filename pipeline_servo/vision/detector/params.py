@@ -452,6 +452,23 @@ class DetectorParams:
     proj_strong_min_support: float = _p(
         0.7, 0.0, 1.0, "see proj_strong_step: the support a strong projection border needs "
         "(of proj_stations = 12 stations, 9; every correct strong border had 10 or more)")
+    proj_full_support_snr: float = _p(
+        8.0, 0.0, 100.0, "a projection border's support (per-line test, pair score and "
+        "confidence) is at least its candidate pair's projection SNR (proj_min_snr) over "
+        "this, at most 1 (0 = off, station support only): the stations measure a 4-6 DN far "
+        "border each on 1/proj_stations of its length and lose it to the floor's texture at "
+        "most of them (support 0.25-0.42 with the strip line within 1 px of the truth), "
+        "while the projection measured it along its whole length (benchmark seeds 1-5 at "
+        "640×480, with proj_weak_border_strip_line: 2 far pipes in moderate "
+        "water of seed 2, 3 of seed 5, 14 pipes at 1.8-2.7 m in murky water; no more false "
+        "or wrong)")
+    proj_weak_border_strip_line: bool = _p(
+        True, None, None, "with proj_full_support_snr: a projection border whose refit "
+        "line has a station support under min_support (so it passes on its projection SNR) "
+        "takes the measurement of the strip line itself when that passes: the refit on the "
+        "few stations that found the faint edge drifts, the strip line averages the whole "
+        "border (benchmark at 640×480: without it 4 of the new pairs, murky pipes at 1.8-2.7 "
+        "m, had a border 3-4.5 px off)")
     proj_keep_strip_line: bool = _p(
         True, None, None, "a projection border is also measured on the strip-refined line "
         "itself (no refit), and that measurement is taken when it passes the per-line tests "

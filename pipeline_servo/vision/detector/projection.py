@@ -189,7 +189,7 @@ def detect_projection(fr: Frame) -> Detection | None:
     sc = 2.0**level
     off = (sc - 1.0) / 2.0
     cx, cy = (W - 1) / 2.0, (H - 1) / 2.0
-    for _, i, r1, r2, sg1 in chosen:
+    for snr, i, r1, r2, sg1 in chosen:
         co, si = math.cos(phis[i]), math.sin(phis[i])
         ms = []
         for r, sg in ((r1, sg1), (r2, -sg1)):
@@ -198,7 +198,7 @@ def detect_projection(fr: Frame) -> Detection | None:
             if float(lu[:2] @ l0[:2]) < 0:
                 lu = -lu
             lr = strip_refine(fr, lu, sg, sc)
-            ms.append(None if lr is None else measure_projected(fr, lr))
+            ms.append(None if lr is None else measure_projected(fr, lr, snr))
         if any(m is None or not m.ok for m in ms):
             fr.count("projection_line_failed")
             continue
@@ -210,13 +210,18 @@ def detect_projection(fr: Frame) -> Detection | None:
     return None
 
 
-def measure_projected(fr: Frame, ln: Line) -> Measured | None:
+def measure_projected(fr: Frame, ln: Line, snr: float = 0.0) -> Measured | None:
     """Measure a strip-refined projection candidate and run the per-line tests.
 
     ``proj_stations`` profiles, each averaged along its share of the line, the edge
     located on the smoothed gradient (:func:`measure_batch`). A border whose step reaches
     ``proj_strong_step`` must also have the support ``proj_strong_min_support``: a faint
     border loses stations to the floor's texture, a strong one only where it ends.
+    ``snr``: the candidate pair's projection SNR; with ``proj_full_support_snr`` the
+    border's support is at least ``snr / proj_full_support_snr`` (at most 1), the station
+    support still deciding the strong-border test and which measurement is taken; with
+    ``proj_weak_border_strip_line`` a border whose refit has a station support under
+    ``min_support`` takes the strip line's measurement when it passes.
     """
     p = fr.params
     seg = chord(fr.camera, ln, margin=0.0)
@@ -230,15 +235,22 @@ def measure_projected(fr: Frame, ln: Line) -> Measured | None:
                               min_gradient=p.proj_edge_min_gradient,
                               inlier_tol=max(p.proj_inlier_tol_px * sc, p.inlier_tol_px))
     best: Measured | None = None
+    best_station = 0.0
+    boost = min(1.0, snr / p.proj_full_support_snr) if p.proj_full_support_snr > 0 else 0.0
     for refit in (True, False) if p.proj_keep_strip_line else (True,):
         m = measure_batch(fr, [ln], p.proj_stations, p.proj_measure_search_px * sc, 3,
                           along, refit=refit, **kw)
+        station = float(m["support"][0]) if m is not None and len(m["support"]) else 0.0
+        if m is not None and boost > 0:
+            m = {**m, "support": np.maximum(m["support"], boost)}
         out = measured_from(fr, m) if m is not None else []
         if out and out[0].ok and (out[0].abs_step >= p.proj_strong_step
-                                  and out[0].support < p.proj_strong_min_support):
+                                  and station < p.proj_strong_min_support):
             fr.count("rejected_partial_strong_border")
             out = [dataclasses.replace(out[0], ok=False)]
-        if out and (best is None or (out[0].ok and (not best.ok
-                                                    or out[0].support > best.support))):
-            best = out[0]
+        if out and (best is None or (out[0].ok and (
+                not best.ok or station > best_station
+                or (not refit and best_station < p.min_support
+                    and p.proj_weak_border_strip_line)))):
+            best, best_station = out[0], station
     return best
