@@ -574,8 +574,11 @@ def test_projection_search_finds_faint_far_pipes():
     assert all(res.truth.fully_in_view for res in frames)
     found = {"new": 0, "off": 0, "colour_opponent": 0}
     variants = {"new": {}, "off": {"projection_search": False},
-                # the first version: projections of the colour-opponent channel
-                "colour_opponent": {"proj_weights": [-1.0, -1.0, 2.0], "proj_min_snr": 4.0}}
+                # the first version: projections of the colour-opponent channel (without
+                # proj_full_support_snr, later: with it that channel's 4-SNR pairs give a
+                # wrong one)
+                "colour_opponent": {"proj_weights": [-1.0, -1.0, 2.0], "proj_min_snr": 4.0,
+                                    "proj_full_support_snr": 0.0}}
     for res in frames:
         for name, kw in variants.items():
             det = LineDetector(DetectorParams.from_params({**kw, "tracking": False}), CAM)
@@ -635,8 +638,10 @@ def test_projection_borders_need_only_a_far_pipes_contrast():
     # stayed under min_confidence (seed 4 frame 672)
     frames = _bench_frames((853,), CAM, seed=1) + _bench_frames((672, 1108), CAM, seed=4)
     assert all(res.truth.fully_in_view for res in frames)
+    # (proj_full_support_snr finds one of these pipes too: off for "old")
     found = {name: _correct_detections(frames, kw, name)
-             for name, kw in (("new", {}), ("old", {"proj_min_step_contrast": 5.0}))}
+             for name, kw in (("new", {}), ("old", {"proj_min_step_contrast": 5.0,
+                                                    "proj_full_support_snr": 0.0}))}
     assert found == {"new": 3, "old": 0}, found  # the test can fail
 
 
@@ -822,8 +827,11 @@ def test_projection_borders_keep_the_strip_line_when_it_is_better_supported():
     found = {name: _correct_detections(frames, kw, name)
              # (with proj_min_step_contrast the refit finds frame 1223's pipe 3.2 px off: 5 DN
              # for "old", as before it)
+             # (proj_full_support_snr finds frame 1223's pipe 3.2 px off with the refit too:
+             # off for "old")
              for name, kw in (("new", {}), ("old", {"proj_keep_strip_line": False,
-                                                    "proj_min_step_contrast": 5.0}))}
+                                                    "proj_min_step_contrast": 5.0,
+                                                    "proj_full_support_snr": 0.0}))}
     assert found["new"] == 2 and found["old"] == 0, found  # the test can fail
     # a projection pair too narrow for the band tests (two lines 11-15 px apart inside a pipe
     # that is partly in view, gravel, 640x480) is not accepted: it passed them untested
