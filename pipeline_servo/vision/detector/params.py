@@ -457,11 +457,11 @@ class DetectorParams:
         "confidence) is at least its candidate pair's projection SNR (proj_min_snr) over "
         "this, at most 1 (0 = off, station support only): the stations measure a 4-6 DN far "
         "border each on 1/proj_stations of its length and lose it to the floor's texture at "
-        "most of them (support 0.25-0.42 with the strip line within 1 px of the truth), "
+        "most of them (support 0.25-0.42 with the strip line within 2 px of the truth), "
         "while the projection measured it along its whole length (benchmark seeds 1-5 at "
-        "640×480, with proj_weak_border_strip_line: 2 far pipes in moderate "
-        "water of seed 2, 3 of seed 5, 14 pipes at 1.8-2.7 m in murky water; no more false "
-        "or wrong)")
+        "640×480, with proj_weak_border_strip_line: 20 more correct, 5 far pipes at 3.8-4 m "
+        "in moderate water, 15 pipes at 1.8-2.8 m in murky water; no false or wrong "
+        "detection more, 320×240 unchanged; 7 gave the same detections on every seed)")
     proj_weak_border_strip_line: bool = _p(
         True, None, None, "with proj_full_support_snr: a projection border whose refit "
         "line has a station support under min_support (so it passes on its projection SNR) "
