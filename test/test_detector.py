@@ -921,10 +921,11 @@ def test_a_border_is_not_paired_with_a_faint_floor_edge_beside_the_pipe(width, s
     frames = _bench_frames(ks, cam, seed=seed)
     assert all(res.truth.in_view for res in frames)
     # (pair_colour_min_interior rejects some of these pairs too, the pipe's colour beyond a
-    # border: off for "old")
+    # border, and partner_direct's lines change frame 801's candidates: off for "old")
     _assert_no_wrong_but_without(frames, cam, {"mixed_polarity_min_step_ratio": 0.0,
                                                "mixed_polarity_max_sharpness": 10.0,
-                                               "pair_colour_min_interior": -255.0}, len(ks))
+                                               "pair_colour_min_interior": -255.0,
+                                               "partner_direct": 0}, len(ks))
 
 
 @pytest.mark.parametrize("width, seed, ks", [(640, 3, (486, 1088, 1309)), (320, 3, (4, 42, 708)),
@@ -1025,7 +1026,10 @@ def test_a_grey_pair_with_the_pipe_colour_beyond_a_border_is_rejected(width, ks)
     # one border, where the pipe is (wrong or false before, 5 of 5)
     cam = CameraModel.default(width, width * 3 // 4)
     frames = _bench_frames(ks, cam, seed=2)
-    _assert_no_wrong_but_without(frames, cam, {"pair_colour_min_interior": -255.0}, len(ks))
+    # (partner_direct's lines change frame 28's candidates so that its wrong pair is not
+    # chosen either: off for "old")
+    _assert_no_wrong_but_without(frames, cam, {"pair_colour_min_interior": -255.0,
+                                               "partner_direct": 0}, len(ks))
 
 
 @pytest.mark.parametrize("seed, ks", [(2, (322,)), (4, (929, 1395))])
@@ -1041,3 +1045,27 @@ def test_a_shorter_edge_beside_a_border_is_no_thin_line_twin(seed, ks):
              "old": _correct_at(frames, CAM, {"thin_line_twin_support_ratio": 0.0,
                                               "proj_flatten_px": 0.0})}
     assert found["new"] == len(ks) and found["old"] == 0, found  # the test can fail
+
+
+def test_a_faint_second_border_the_screen_ranked_out_is_measured_in_the_partner_search():
+    # gravel, clear water, pipe fully in view at 1.4 m (benchmark seed 4, 640x480, frame
+    # 131): one border is strong; the other is faint (10 DN) but runs the pipe's length.
+    # The screen ranks it after eight shorter, stronger texture lines, so the grey search
+    # found one border only and the projection search a pair 3.4 px off (wrong before).
+    # partner_direct measures it anyway: both borders within 1 px
+    frames = _bench_frames((131,), CAM, seed=4)
+    assert frames[0].truth.fully_in_view
+    found = {"new": _correct_at(frames, CAM, {}),
+             "old": _correct_at(frames, CAM, {"partner_direct": 0})}
+    assert found == {"new": 1, "old": 0}, found  # the test can fail
+
+
+def test_a_short_line_beside_the_pipe_is_no_direct_partner():
+    # gravel, moderately turbid water, pipe fully in view at 0.9 m (benchmark seed 4,
+    # 640x480, frame 528): the lines partner_direct measures include two edges 5 px outside
+    # the weak border with 0.42-0.45 support against the strong border's 1.0; paired with
+    # it they made a wrong detection. partner_direct_support_ratio drops them (the two
+    # borders of a pipe in view run the same length)
+    frames = _bench_frames((528,), CAM, seed=4)
+    assert frames[0].truth.fully_in_view
+    _assert_no_wrong_but_without(frames, CAM, {"partner_direct_support_ratio": 0.0}, 1)

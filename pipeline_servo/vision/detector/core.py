@@ -20,8 +20,8 @@ from numpy.typing import NDArray
 from pipeline_servo.vision.camera import CameraModel
 from pipeline_servo.vision.detector.edges import edge_map, hough
 from pipeline_servo.vision.detector.frame import ColourOpponent, Frame, colour_channel
-from pipeline_servo.vision.detector.lines import pair_width
-from pipeline_servo.vision.detector.measure import dedupe, measure_many, screen
+from pipeline_servo.vision.detector.lines import Line, chord, line_angle, pair_width, undistort_line
+from pipeline_servo.vision.detector.measure import Measured, dedupe, measure_many, screen
 from pipeline_servo.vision.detector.pairing import best_pair
 from pipeline_servo.vision.detector.params import (
     Detection,
@@ -34,12 +34,56 @@ from pipeline_servo.vision.detector.projection import detect_projection
 from pipeline_servo.vision.detector.tracking import Track, detect_tracked, predict
 
 
+def partner_lines(fr: Frame, m0: Measured, extra: NDArray[np.float64], screened: list[Line]
+                  ) -> list[Line]:
+    """Partner-search Hough lines measured without the screening cut (``partner_direct``).
+
+    The lines of ``extra`` (best first) within ``max_pair_angle_deg`` of the good border
+    ``m0`` at a pipe width from it (``min_width_px`` … ``max_width_px``) that :func:`screen`
+    dropped and that lie more than 2 px from every screened line, at most ``partner_direct``
+    of them. The screen keeps the ``max_refined`` best by support × contrast × step
+    fraction: the long but faint other border of a pipe whose first border is known ranks
+    under shorter, stronger texture lines (benchmark seed 4, 640×480, frame 131: support
+    0.62 at the screen, ninth or later), or its one pass of few profiles misses it. Only
+    those refined with ``partner_direct_support_ratio`` of ``m0``'s support are kept (see
+    :func:`detect_full`); the per-line and pair tests apply to them as to every candidate.
+    """
+    p = fr.params
+    if p.partner_direct <= 0 or len(extra) == 0:
+        return []
+    lim = math.radians(p.max_pair_angle_deg)
+    a0 = line_angle(m0.line)
+    mid0 = m0.ends.mean(axis=0)
+    out: list[Line] = []
+    for row in extra:
+        ln = undistort_line(fr.camera, fr.distorted, row)
+        da = abs(line_angle(ln) - a0)
+        if min(da, math.pi - da) > lim:
+            continue
+        w = pair_width(fr.camera, m0.line, ln)
+        if not (p.min_width_px <= w <= p.max_width_px):
+            continue
+        mid = chord(fr.camera, ln, margin=0.0)
+        if mid is None:
+            continue
+        c = mid.mean(axis=0)
+        if any(abs(float(k[:2] @ c + k[2])) <= 2.0 for k in screened + out):
+            continue
+        if abs(float(ln[:2] @ mid0 + ln[2])) <= 2.0:
+            continue
+        out.append(ln)
+        if len(out) >= p.partner_direct:
+            break
+    return out
+
+
 def detect_full(fr: Frame, gray: NDArray[np.uint8]) -> Detection:
     """Full search on the current channel (steps 2-7 up to the colour fallback).
 
     Edges and Hough (:mod:`.edges`), screening and refinement (:mod:`.measure`), pairing
-    (:mod:`.pairing`), the partner search when only one good border was found, strip polish
-    and output (:mod:`.polish`).
+    (:mod:`.pairing`), the partner search when only one good border was found (with the
+    lines near-parallel to it measured without the screening cut, :func:`partner_lines`),
+    strip polish and output (:mod:`.polish`).
     """
     edges, level, dxdy = edge_map(fr, gray)
     lines = hough(fr, edges, level, dxdy)
@@ -60,7 +104,10 @@ def detect_full(fr: Frame, gray: NDArray[np.uint8]) -> Detection:
             lo, hi = ((th - win) % math.pi, math.pi) if th - win < 0 else (
                 0.0, (th + win) % math.pi)
             extra = np.concatenate([extra, hough(fr, edges, level, dxdy, (lo, hi), votes=votes)])
-        cands = dedupe(cands + measure_many(fr, screen(fr, extra)))
+        scr = screen(fr, extra)
+        direct = [m for m in measure_many(fr, partner_lines(fr, m0, extra, scr))
+                  if m.support >= p.partner_direct_support_ratio * m0.support]
+        cands = dedupe(cands + measure_many(fr, scr) + direct)
         best = best_pair(fr, cands, None)
     if best is not None and best[2] >= p.min_confidence:
         m1, m2 = strip_polish(fr, best[0], best[1])

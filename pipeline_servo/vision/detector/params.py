@@ -332,6 +332,14 @@ class DetectorParams:
     partner_votes_ratio: float = _p(
         0.5, 0.05, 1.0, "one good border alone: Hough again within max_pair_angle_deg of it "
         "with this fraction of the vote threshold, to find the other border")
+    partner_direct: int = _p(
+        4, 0, 20, "partner search: at most this many of its Hough lines near-parallel to the "
+        "good border at a pipe width from it are refined and tested although the screen "
+        "dropped them (a weak border a few px from its Hough line; 0 = off)")
+    partner_direct_support_ratio: float = _p(
+        0.7, 0.0, 1.0, "see partner_direct: such a line is kept only with this fraction of "
+        "the good border's support (the two borders of a pipe in view run the same length; "
+        "a texture line the screen ranked low is short)")
     min_confidence: float = _p(0.5, 0.0, 1.0, "below this: no pipeline")
     strip_polish: bool = _p(
         True, None, None, "the two borders of a full-search pair are re-located on strip "
