@@ -1069,3 +1069,13 @@ def test_a_short_line_beside_the_pipe_is_no_direct_partner():
     frames = _bench_frames((528,), CAM, seed=4)
     assert frames[0].truth.fully_in_view
     _assert_no_wrong_but_without(frames, CAM, {"partner_direct_support_ratio": 0.0}, 1)
+
+
+def test_the_colour_fallback_measures_no_direct_partner():
+    # sand, murky water, 2.0 m (benchmark seed 3, 320x240, frame 599): the colour fallback's
+    # first border is weak (0.5 support) and partner_direct's lines on the sand were as long;
+    # measured on the colour channel they made a pair 34-40 px off. partner_direct runs on
+    # the grey channel only (this frame fails if it runs on the colour channel too)
+    cam = CameraModel.default(320, 240)
+    frames = _bench_frames((599,), cam, seed=3)
+    assert _wrong_detections(frames, cam, {}) == 0

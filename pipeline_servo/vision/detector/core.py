@@ -47,9 +47,12 @@ def partner_lines(fr: Frame, m0: Measured, extra: NDArray[np.float64], screened:
     0.62 at the screen, ninth or later), or its one pass of few profiles misses it. Only
     those refined with ``partner_direct_support_ratio`` of ``m0``'s support are kept (see
     :func:`detect_full`); the per-line and pair tests apply to them as to every candidate.
+    Grey channel only: on the colour-opponent channel (the fallback, mostly murky water,
+    where the first border is itself weak) such lines on sand were as long as that border
+    and made a wrong pair (benchmark seed 3, 320×240, frame 599), and no frame gained.
     """
     p = fr.params
-    if p.partner_direct <= 0 or len(extra) == 0:
+    if p.partner_direct <= 0 or fr.polarity or len(extra) == 0:
         return []
     lim = math.radians(p.max_pair_angle_deg)
     a0 = line_angle(m0.line)
