@@ -1075,7 +1075,8 @@ def test_the_colour_fallback_measures_no_direct_partner():
     # sand, murky water, 2.0 m (benchmark seed 3, 320x240, frame 599): the colour fallback's
     # first border is weak (0.5 support) and partner_direct's lines on the sand were as long;
     # measured on the colour channel they made a pair 34-40 px off. partner_direct runs on
-    # the grey channel only (this frame fails if it runs on the colour channel too)
+    # the grey channel only, and at 640 px width and more (this frame fails if it runs on
+    # the colour channel at 320x240)
     cam = CameraModel.default(320, 240)
     frames = _bench_frames((599,), cam, seed=3)
     assert _wrong_detections(frames, cam, {}) == 0

@@ -50,9 +50,12 @@ def partner_lines(fr: Frame, m0: Measured, extra: NDArray[np.float64], screened:
     Grey channel only: on the colour-opponent channel (the fallback, mostly murky water,
     where the first border is itself weak) such lines on sand were as long as that border
     and made a wrong pair (benchmark seed 3, 320×240, frame 599), and no frame gained.
+    Only on images at least ``pixel_scale_width`` wide: at 320×240 it found 4 more pipes on
+    seeds 1-3 but made a false and a wrong detection on seed 5 (795, 1296); a compromise,
+    as ``thin_line_twin_support_ratio``'s, not a physical rule.
     """
     p = fr.params
-    if p.partner_direct <= 0 or fr.polarity or len(extra) == 0:
+    if p.partner_direct <= 0 or fr.polarity or fr.px_scale < 1.0 or len(extra) == 0:
         return []
     lim = math.radians(p.max_pair_angle_deg)
     a0 = line_angle(m0.line)

@@ -336,7 +336,7 @@ class DetectorParams:
         4, 0, 20, "partner search: at most this many of its Hough lines near-parallel to the "
         "good border at a pipe width from it are refined and tested although the screen "
         "dropped them (a long, faint border ranked under shorter texture lines; grey channel "
-        "only; 0 = off)")
+        "only, images at least pixel_scale_width wide; 0 = off)")
     partner_direct_support_ratio: float = _p(
         0.7, 0.0, 1.0, "see partner_direct: such a line is kept only with this fraction of "
         "the good border's support (the two borders of a pipe in view run the same length; "
