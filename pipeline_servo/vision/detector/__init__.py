@@ -85,7 +85,11 @@ keeps Canny + ``cv2.HoughLines`` at its heart and adds what makes it reliable:
    border and the band is floor (a border paired with a grout line or stones beside it).
    If only one good border was found, a
    **partner search** repeats the Hough within ``max_pair_angle_deg`` of it with a lower vote
-   threshold (short or weak second border). The two borders of the pair chosen are then
+   threshold (short or weak second border); on the grey channel of images at least
+   ``pixel_scale_width`` wide it also refines up to ``partner_direct`` of its Hough lines that
+   the screening dropped, near-parallel to the border at a pipe width from it, kept only with
+   ``partner_direct_support_ratio`` of the border's support (both borders of a pipe in view
+   are equally long). The two borders of the pair chosen are then
    **strip-polished** (``strip_polish``, :func:`~.polish.strip_polish`): each is
    re-located on projections of a strip along it (as the projection search's refinement,
    step 7) and measured again, and replaced when that measurement passes the per-line tests
