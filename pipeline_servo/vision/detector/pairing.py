@@ -181,6 +181,22 @@ def colour_steps_consistent(fr: Frame, m1: Measured, m2: Measured) -> bool:
     return True
 
 
+def colour_band_contrast(fr: Frame, m1: Measured, m2: Measured) -> float | None:
+    """A grey pair's band against the floor on the colour-opponent channel [DN].
+
+    ``min(d_1, d_2)`` of :func:`interior_contrast` on the colour-opponent channel with the
+    ``colour_polarity`` sign, at 1/4, 1/2 and 3/4 of the way across the band: how much
+    more coloured the band is than the floor beyond the less different border. ``None`` on
+    a colour channel (its pairs pass :func:`coloured_interior`) and on mono input. Used by
+    :func:`coloured_pair` and :func:`colour_outside`.
+    """
+    if fr.polarity or fr.colour is None:
+        return None
+    d_1, d_2 = interior_contrast(fr, fr.colour.image_f(), float(fr.params.colour_polarity or 1),
+                                 m1, m2, (0.25, 0.5, 0.75))
+    return min(d_1, d_2)
+
+
 def coloured_pair(fr: Frame, m1: Measured, m2: Measured) -> bool:
     """A grey pair with the pipe's colour between its borders (``colour_vetoes_thin_line``).
 
@@ -198,9 +214,8 @@ def coloured_pair(fr: Frame, m1: Measured, m2: Measured) -> bool:
         return False
     if not colour_steps_consistent(fr, m1, m2):
         return False
-    d_1, d_2 = interior_contrast(fr, fr.colour.image_f(), float(p.colour_polarity or 1),
-                                 m1, m2, (0.25, 0.5, 0.75))
-    return min(d_1, d_2) >= p.thin_line_colour_min_interior
+    d = colour_band_contrast(fr, m1, m2)
+    return d is not None and d >= p.thin_line_colour_min_interior
 
 
 def colour_outside(fr: Frame, m1: Measured, m2: Measured) -> bool:
@@ -213,11 +228,10 @@ def colour_outside(fr: Frame, m1: Measured, m2: Measured) -> bool:
     channel (its pairs pass :func:`coloured_interior`) and on mono input.
     """
     p = fr.params
-    if p.pair_colour_min_interior <= -255.0 or fr.polarity or fr.colour is None:
+    if p.pair_colour_min_interior <= -255.0:
         return False
-    d_1, d_2 = interior_contrast(fr, fr.colour.image_f(), float(p.colour_polarity or 1),
-                                 m1, m2, (0.25, 0.5, 0.75))
-    return min(d_1, d_2) < p.pair_colour_min_interior
+    d = colour_band_contrast(fr, m1, m2)
+    return d is not None and d < p.pair_colour_min_interior
 
 
 def inside_steps(m1: Measured, m2: Measured) -> tuple[float, float]:
