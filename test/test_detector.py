@@ -1109,3 +1109,28 @@ def test_the_colour_fallback_measures_no_direct_partner():
     cam = CameraModel.default(320, 240)
     frames = _bench_frames((599,), cam, seed=3)
     assert _wrong_detections(frames, cam, {}) == 0
+
+
+def test_a_close_dark_pipe_with_a_faint_border_on_shaded_gravel_is_kept_by_its_smooth_band():
+    # gravel, moderately turbid water, pipe fully in view at 0.55 m (benchmark seed 5,
+    # 640x480, frame 1220): a close dark pipe between lit gravel (114 DN step) and gravel in
+    # the light cone's shade (13 DN), so its band is darker than one side and brighter than
+    # the other and its faint border failed mixed_polarity_min_step_ratio (0.12 < 0.27): one
+    # border found. The band hides the gravel: its Weber texture is 0.45 of the floor's
+    # beyond the borders (bands of floor: 0.67 or more), and mixed_polarity_smooth_band
+    # keeps the pair: both borders within 3 px
+    frames = _bench_frames((1220,), CAM, seed=5)
+    assert frames[0].truth.fully_in_view
+    found = {"new": _correct_at(frames, CAM, {}),
+             "old": _correct_at(frames, CAM, {"mixed_polarity_smooth_band": 0.0})}
+    assert found == {"new": 1, "old": 0}, found  # the test can fail
+
+
+def test_the_smooth_band_rule_is_off_at_320x240():
+    # gravel, murky water, pipe fully in view (benchmark seed 3, 320x240, frame 531): at
+    # 320x240 the floor's samples beyond a border lie on a close pipe's rim and shadow, and
+    # mixed_polarity_smooth_band kept a pair with a border 13 px off (0.43); it runs at 640 px
+    # width and more only
+    cam = CameraModel.default(320, 240)
+    frames = _bench_frames((531,), cam, seed=3)
+    assert _wrong_detections(frames, cam, {}) == 0

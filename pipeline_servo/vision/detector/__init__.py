@@ -69,7 +69,10 @@ keeps Canny + ``cv2.HoughLines`` at its heart and adds what makes it reliable:
    (``thin_partner_sharpness``, ``thin_partner_step_ratio``: a pipe border and a grout line).
    A pair whose band is brighter than one side and darker than the other needs its weaker
    step to be ``mixed_polarity_min_step_ratio`` of the stronger, however sharp (a pipe's
-   border paired with a faint floor edge beside it, the band on the floor between them), and
+   border paired with a faint floor edge beside it, the band on the floor between them;
+   kept, on the grey channel of images at least ``pixel_scale_width`` wide, when the band is
+   ``mixed_polarity_smooth_band`` smoother than the floor beyond both borders: the pipe hides
+   the gravel, a close dark pipe's border against shaded floor is faint too), and
    neither border sharper than ``mixed_polarity_max_sharpness``: the floor's shading differs
    that much across a pipe only at the light cone's edge in turbid water, where the pipe's
    silhouette is blurred; a sharper border is the side of a grout line or a stone edge.

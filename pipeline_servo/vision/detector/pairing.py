@@ -234,6 +234,55 @@ def colour_outside(fr: Frame, m1: Measured, m2: Measured) -> bool:
     return d is not None and d < p.pair_colour_min_interior
 
 
+
+
+def band_smoothness(fr: Frame, m1: Measured, m2: Measured) -> float:
+    """How much smoother the band of a pair is than the floor beyond it (grey channel).
+
+    At 24 stations along ``m1``'s inlier span, points at 1/4, 1/2 and 3/4 of the way to
+    ``m2`` (the band) and points ``far_window_px[1]`` and ``far_window_px[1] +
+    band_smooth_window_px`` (scaled) beyond each border (the floor): at each, the Weber
+    texture ``std / (mean + 1)`` of ``band_smooth_window_px`` (scaled) of samples along the
+    border. Returns the band's median texture over the smaller of the two floors' (points
+    outside the image are dropped; ``inf`` with fewer than 8 left in any of the three).
+    Gravel is stones of 5-20 px, so its texture along any line is large; a pipe hides the
+    floor, and its coated surface is uniform along its axis (shading varies across it, not
+    along it): a pipe's band is much smoother than the gravel beyond both borders, a band
+    of floor between a pipe's border and a floor edge is as textured as the floor. Used by
+    ``mixed_polarity_smooth_band``.
+    """
+    p = fr.params
+    sc = fr.px_scale
+    l1, l2 = m1.line, m2.line
+    c1, c2 = m1.ends.mean(axis=0), m2.ends.mean(axis=0)
+    s1 = math.copysign(1.0, float(l1[:2] @ c2 + l1[2]))  # towards the inside from m1
+    s2 = math.copysign(1.0, float(l2[:2] @ c1 + l2[2]))
+    t = (np.arange(24) + 0.5) / 24.0
+    pts = m1.ends[0][None, :] + t[:, None] * (m1.ends[1] - m1.ends[0])[None, :]
+    d2 = pts @ l2[:2] + l2[2]
+    on2 = pts - d2[:, None] * l2[None, :2]
+    fra = np.array([0.25, 0.5, 0.75])
+    mid = (pts[None, :, :] + fra[:, None, None] * (on2 - pts)[None, :, :]).reshape(-1, 2)
+    far = p.far_window_px[1] * sc
+    outs = [np.concatenate([q - ((s * (far + k * p.band_smooth_window_px * sc))
+                                 * ln[None, :2]) for k in (0.0, 1.0)])
+            for q, s, ln in ((pts, s1, l1), (on2, s2, l2))]
+    w = np.array([-l1[1], l1[0]])
+    half = p.band_smooth_window_px * sc / 2.0
+    al = np.arange(-half, half + 1e-9, max(1.0, sc))
+    vals = []
+    for q in (mid, outs[0], outs[1]):
+        P = q[:, None, :] + al[None, :, None] * w[None, None, :]
+        Pi = to_image_px(fr.camera, fr.distorted, P).astype(np.float32)
+        v = cv2.remap(fr.image_f, Pi, None, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
+                      borderValue=float("nan")).astype(float)
+        v = v[np.isfinite(v).all(axis=1)]
+        if len(v) < 8:
+            return math.inf
+        vals.append(float(np.median(v.std(axis=1) / (v.mean(axis=1) + 1.0))))
+    return vals[0] / max(min(vals[1], vals[2]), 1e-6)
+
+
 def inside_steps(m1: Measured, m2: Measured) -> tuple[float, float]:
     """Each border's step towards the other border (inside minus outside of the pair).
 
@@ -316,8 +365,12 @@ def best_pair(
                 continue  # a border paired with the side of a thin line (grout, rope)
             fr.count("colour_kept_thin_partner")  # a pipe's weak, sharp lit side
         if mixed and weak.abs_step < p.mixed_polarity_min_step_ratio * strong.abs_step:
-            fr.count("rejected_faint_mixed_partner")
-            continue  # a border paired with a faint floor edge beside the pipe
+            if not (p.mixed_polarity_smooth_band > 0 and track is None and not fr.polarity
+                    and not projected and fr.px_scale >= 1.0
+                    and band_smoothness(fr, m1, m2) <= p.mixed_polarity_smooth_band):
+                fr.count("rejected_faint_mixed_partner")
+                continue  # a border paired with a faint floor edge beside the pipe
+            fr.count("smooth_kept_faint_mixed_partner")  # the band hides the floor: a pipe
         if mixed and max(m1.sharpness, m2.sharpness) > p.mixed_polarity_max_sharpness:
             fr.count("rejected_sharp_mixed_pair")
             continue  # the side of a thin line (grout, stones) in a pair of mixed polarity

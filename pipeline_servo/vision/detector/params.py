@@ -286,6 +286,26 @@ class DetectorParams:
         "mixed polarity: 12 wrong ones at ratio 0.16-0.25, every correct one at 0.296 or more, "
         "most of them close pipes at 320×240 on tiles 2.7-3.8 m up, where the grout line's "
         "side is too blurred for thin_partner_sharpness); 0 = off")
+    mixed_polarity_smooth_band: float = _p(
+        0.5, 0.0, 10.0, "full search, grey channel, images at least pixel_scale_width wide: a "
+        "pair that fails mixed_polarity_min_step_ratio is kept when its band is this smooth "
+        "(pairing.band_smoothness: the band's median Weber texture, std / (mean + 1) of "
+        "band_smooth_window_px of samples along the border, over the smaller of the floor's "
+        "beyond the two borders). That rule rejects a pipe's border paired with a faint "
+        "floor edge beside it, whose band is floor, as textured as the floor beyond; but a "
+        "close dark pipe between a lit and a shaded stretch of gravel (0.5-0.6 m, the light "
+        "cone's edge) has a faint border against the shaded floor too, and the pipe hides the "
+        "gravel: its coated surface is uniform along its axis. Benchmark seeds 1-6 at 640x480, "
+        "pairs at the pair tests such evidence could overrule: bands of floor (no pipe, pipe "
+        "partly in view, or 30 px and more off) 0.67 or more (24 pairs), correct pipes median "
+        "0.51 (34 pairs, 10 % under 0.35); "
+        "1 more correct (seed 5, frame 1220: 0.45), no detection lost, none false or wrong "
+        "more. Off below pixel_scale_width: at 320x240 it made seed 3's frame 531 (murky, "
+        "0.43) wrong, a border 13 px off (there the floor's samples 16 px beyond a border "
+        "fall on a close pipe's rim and shadow); 0 = off")
+    band_smooth_window_px: float = _p(
+        12.0, 2.0, 60.0, "see mixed_polarity_smooth_band: length [px, scaled] of the samples "
+        "along the border whose std / mean is the local texture (gravel stones are 5-20 px)")
     mixed_polarity_max_sharpness: float = _p(
         0.7, 0.0, 10.0, "max sharpness [1/px] of the sharper border of a pair whose band is "
         "brighter than one side and darker than the other: the floor's shading differs that "
