@@ -1134,3 +1134,17 @@ def test_the_smooth_band_rule_is_off_at_320x240():
     cam = CameraModel.default(320, 240)
     frames = _bench_frames((531,), cam, seed=3)
     assert _wrong_detections(frames, cam, {}) == 0
+
+
+def test_the_other_border_of_a_pipe_along_the_image_edge_is_measured():
+    # gravel, clear and moderately turbid water, pipes fully in view at 1.5-1.6 m along the
+    # image's left edge (benchmark seed 3 frame 437, seed 5 frame 336, 640x480): the other
+    # border runs 9-22 px from the edge, within the reach of the far windows (about 25 px),
+    # so the measurement dropped it whatever its step and only one border was found.
+    # partner_edge measures the partner search's Hough lines there with the side windows
+    # only: both borders within 3 px
+    frames = _bench_frames((437,), CAM, seed=3) + _bench_frames((336,), CAM, seed=5)
+    assert all(res.truth.fully_in_view for res in frames)
+    found = {"new": _correct_at(frames, CAM, {}),
+             "old": _correct_at(frames, CAM, {"partner_edge": False})}
+    assert found == {"new": 2, "old": 0}, found  # the test can fail

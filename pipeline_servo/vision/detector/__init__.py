@@ -92,7 +92,9 @@ keeps Canny + ``cv2.HoughLines`` at its heart and adds what makes it reliable:
    ``pixel_scale_width`` wide it also refines up to ``partner_direct`` of its Hough lines that
    the screening dropped, near-parallel to the border at a pipe width from it, kept only with
    ``partner_direct_support_ratio`` of the border's support (both borders of a pipe in view
-   are equally long). The two borders of the pair chosen are then
+   are equally long), and measures those too near the image's edge for the far windows with
+   the side windows only (``partner_edge``: a pipe along the image's edge). The two borders
+   of the pair chosen are then
    **strip-polished** (``strip_polish``, :func:`~.polish.strip_polish`): each is
    re-located on projections of a strip along it (as the projection search's refinement,
    step 7) and measured again, and replaced when that measurement passes the per-line tests

@@ -21,7 +21,15 @@ from pipeline_servo.vision.camera import CameraModel
 from pipeline_servo.vision.detector.edges import edge_map, hough
 from pipeline_servo.vision.detector.frame import ColourOpponent, Frame, colour_channel
 from pipeline_servo.vision.detector.lines import Line, chord, line_angle, pair_width, undistort_line
-from pipeline_servo.vision.detector.measure import Measured, dedupe, measure_many, screen
+from pipeline_servo.vision.detector.measure import (
+    Measured,
+    dedupe,
+    measure_batch,
+    measure_many,
+    measured_from,
+    screen,
+    side_windows,
+)
 from pipeline_servo.vision.detector.pairing import best_pair
 from pipeline_servo.vision.detector.params import (
     Detection,
@@ -83,6 +91,43 @@ def partner_lines(fr: Frame, m0: Measured, extra: NDArray[np.float64], screened:
     return out
 
 
+def edge_partners(fr: Frame, m0: Measured, extra: NDArray[np.float64]) -> list[Measured]:
+    """Partner lines along the image's edge, measured without the far windows (``partner_edge``).
+
+    :func:`~.measure.measure_many` needs the far windows (``far_window_px``, 20 px at 640 px
+    width, beyond the ``refine_search_px`` search) on both sides of a line at every station,
+    so it drops a line that runs within about 25 px of the image's edge along most of its
+    length: the other border of a pipe whose axis runs along the image's edge is never
+    measured, whatever its step (benchmark, 640×480: seed 3 frame 437 and seed 5 frame 336,
+    9-22 px from the left edge; and 33 pipes partly in view on seeds 1-6). The lines of
+    ``extra`` that it would drop, near-parallel to the good border ``m0`` at a pipe width
+    from it (:func:`partner_lines`, at most ``partner_direct``, whether or not the screen
+    kept them: it too dropped or mis-measured them), are measured with the side windows only
+    (the far-window step ratio, which tells a thin line's side from a border, is not tested;
+    ``thin_line_max_px`` still finds a thin line's twin) and kept, as ``partner_direct``'s
+    lines, with ``partner_direct_support_ratio`` of ``m0``'s support; every pair test
+    applies. Grey channel, images at least ``pixel_scale_width`` wide, as ``partner_direct``.
+    """
+    p = fr.params
+    if not p.partner_edge or fr.polarity or fr.px_scale < 1.0 or len(extra) == 0:
+        return []
+    far = side_windows(p, fr.px_scale)[1]
+    reach = p.refine_search_px + max(far, p.far_window_px[1] * fr.px_scale) + 2.0
+    rows = []
+    for row in extra:
+        ln = undistort_line(fr.camera, fr.distorted, row)
+        seg = chord(fr.camera, ln, margin=reach + 1.0)
+        if seg is None or float(np.hypot(*(seg[1] - seg[0]))) < p.min_border_length_px:
+            rows.append(row)
+    # not skipped when near a screened line: measure_many drops such a line at the edge
+    lines = partner_lines(fr, m0, np.array(rows), []) if rows else []
+    if not lines:
+        return []
+    m = measure_batch(fr, lines, p.n_stations, p.refine_search_px, 3,
+                      (-2.0, -1.0, 0.0, 1.0, 2.0))
+    return measured_from(fr, m) if m is not None else []
+
+
 def detect_full(fr: Frame, gray: NDArray[np.uint8]) -> Detection:
     """Full search on the current channel (steps 2-7 up to the colour fallback).
 
@@ -112,6 +157,7 @@ def detect_full(fr: Frame, gray: NDArray[np.uint8]) -> Detection:
             extra = np.concatenate([extra, hough(fr, edges, level, dxdy, (lo, hi), votes=votes)])
         scr = screen(fr, extra)
         direct = [m for m in measure_many(fr, partner_lines(fr, m0, extra, scr))
+                  + edge_partners(fr, m0, extra)
                   if m.support >= p.partner_direct_support_ratio * m0.support]
         cands = dedupe(cands + measure_many(fr, scr) + direct)
         best = best_pair(fr, cands, None)

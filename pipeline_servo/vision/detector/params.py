@@ -361,6 +361,17 @@ class DetectorParams:
         0.7, 0.0, 1.0, "see partner_direct: such a line is kept only with this fraction of "
         "the good border's support (the two borders of a pipe in view run the same length; "
         "a texture line the screen ranked low is short)")
+    partner_edge: bool = _p(
+        True, None, None, "partner search, grey channel, images at least pixel_scale_width "
+        "wide: its Hough lines near-parallel to the good border at a pipe width from it that "
+        "run too near the image's edge for the far windows (far_window_px beyond "
+        "refine_search_px: about 25 px at 640 px width; the measurement dropped them, however "
+        "strong their step) are measured with the side windows only, the far-window test "
+        "skipped, and kept as partner_direct's lines (core.edge_partners): a pipe along the "
+        "image's edge has its other border there (benchmark seeds 1-6 at 640x480: 2 more pipes "
+        "fully in view correct, seed 3 frame 437 and seed 5 frame 336, borders 9-22 px from "
+        "the edge, and 33 more pipes partly in view detected, all within 0.6 px; no detection "
+        "lost, no false or wrong one more)")
     min_confidence: float = _p(0.5, 0.0, 1.0, "below this: no pipeline")
     strip_polish: bool = _p(
         True, None, None, "the two borders of a full-search pair are re-located on strip "
