@@ -1127,10 +1127,9 @@ def test_a_close_dark_pipe_with_a_faint_border_on_shaded_gravel_is_kept_by_its_s
 
 
 def test_the_smooth_band_rule_is_off_at_320x240():
-    # gravel, murky water, pipe fully in view (benchmark seed 3, 320x240, frame 531): at
-    # 320x240 the floor's samples beyond a border lie on a close pipe's rim and shadow, and
-    # mixed_polarity_smooth_band kept a pair with a border 13 px off (0.43); it runs at 640 px
-    # width and more only
+    # gravel, murky water (benchmark seed 3, 320x240, frame 531): at 320x240
+    # mixed_polarity_smooth_band kept a pair with a border 13 px off (smoothness 0.43), so it
+    # runs at 640 px width and more only (a compromise, as partner_direct's)
     cam = CameraModel.default(320, 240)
     frames = _bench_frames((531,), cam, seed=3)
     assert _wrong_detections(frames, cam, {}) == 0

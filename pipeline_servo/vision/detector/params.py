@@ -301,8 +301,8 @@ class DetectorParams:
         "0.51 (34 pairs, 10 % under 0.35); "
         "1 more correct (seed 5, frame 1220: 0.45), no detection lost, none false or wrong "
         "more. Off below pixel_scale_width: at 320x240 it made seed 3's frame 531 (murky, "
-        "0.43) wrong, a border 13 px off (there the floor's samples 16 px beyond a border "
-        "fall on a close pipe's rim and shadow); 0 = off")
+        "0.43) wrong, a border 13 px off; a compromise, as partner_direct's, not a physical "
+        "rule; 0 = off")
     band_smooth_window_px: float = _p(
         12.0, 2.0, 60.0, "see mixed_polarity_smooth_band: length [px, scaled] of the samples "
         "along the border whose std / mean is the local texture (gravel stones are 5-20 px)")
