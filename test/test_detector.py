@@ -695,6 +695,30 @@ def test_a_border_supported_by_its_projection_keeps_the_strip_line():
     _assert_no_wrong_but_without(frames, CAM, {"proj_weak_border_strip_line": False}, 3)
 
 
+def test_a_faint_far_border_is_measured_with_a_faint_gradient():
+    # far pipes at 3.9-4.0 m on gravel in moderately turbid water (benchmark seed 3, 640x480):
+    # the pair stands at 5.5-6 robust spreads in the projections and its strip lines lie within
+    # 1.5 px of the truth, but one 5-7 DN border's smoothed gradient (at most step / 5 DN/px)
+    # reached proj_edge_min_gradient (1 DN/px) at only 2 of its 12 stations: no measurement,
+    # no pipe. Measured again with proj_faint_min_gradient (0.7 DN/px), it has 9-10
+    frames = _bench_frames((755, 1247), CAM, seed=3)
+    assert all(res.truth.fully_in_view for res in frames)
+    found = {"new": _correct_at(frames, CAM, {}),
+             "old": _correct_at(frames, CAM, {"proj_faint_min_gradient": 0.0})}
+    assert found == {"new": 2, "old": 0}, found  # the test can fail
+
+
+def test_a_strong_projection_pair_gets_no_faint_border():
+    # gravel, moderately turbid water, pipe fully in view at 1.9 m (benchmark seed 2, 640x480,
+    # frame 1322): a projection pair of the pipe's 31 DN border and a 10 DN edge inside the
+    # pipe that the stations missed. Measured with proj_faint_min_gradient it passed (57 px
+    # off); a pair with a border of proj_strong_step (20 DN) or more is a close pipe, not a
+    # far one whose borders are both faint, and is not measured so
+    frames = _bench_frames((1322,), CAM, seed=2)
+    assert frames[0].truth.fully_in_view
+    _assert_no_wrong_but_without(frames, CAM, {"proj_strong_step": 255.0}, 1)
+
+
 def test_projection_search_is_off_at_320x240():
     # gravel in moderately turbid water at 320x240 (benchmark frames): there the colour
     # channel's borders are located only to 2-5 px, and the projection search (if run) reports

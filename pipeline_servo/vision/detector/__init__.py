@@ -130,7 +130,11 @@ keeps Canny + ``cv2.HoughLines`` at its heart and adds what makes it reliable:
    supported passing measurement taken; a border's support is at least its pair's projection
    SNR over ``proj_full_support_snr``: the stations lose a 4-6 DN edge to the texture, the
    projection measured it along its whole length, and such a border, failing on its
-   stations alone, keeps its strip line, ``proj_weak_border_strip_line``), and paired
+   stations alone, keeps its strip line, ``proj_weak_border_strip_line``; a border whose
+   stations found its edge at fewer than 3 of them is measured again with the gradient floor
+   ``proj_faint_min_gradient`` when neither border of the pair reaches ``proj_strong_step``:
+   the 5 px smoothed gradient of a 3.5-5 DN border stays under ``proj_edge_min_gradient``),
+   and paired
    with every pair test of step 6 and of the colour channel (the interior test with
    ``proj_interior_ratio``, across the band with ``proj_interior_across``), the band-profile
    tests whatever the confidence (a pair too narrow for them, ``≤ 4 band_step_px``, is

@@ -191,14 +191,24 @@ def detect_projection(fr: Frame) -> Detection | None:
     cx, cy = (W - 1) / 2.0, (H - 1) / 2.0
     for snr, i, r1, r2, sg1 in chosen:
         co, si = math.cos(phis[i]), math.sin(phis[i])
-        ms = []
+        ms: list[Measured | None] = []
+        lrs: list[Line | None] = []
         for r, sg in ((r1, sg1), (r2, -sg1)):
             l0 = np.array([co, si, -(sc * (r + co * cx + si * cy) + off * (co + si))])
             lu = undistort_line(fr.camera, fr.distorted, l0)
             if float(lu[:2] @ l0[:2]) < 0:
                 lu = -lu
             lr = strip_refine(fr, lu, sg, sc)
+            lrs.append(lr)
             ms.append(None if lr is None else measure_projected(fr, lr, snr))
+        if (0.0 < p.proj_faint_min_gradient < p.proj_edge_min_gradient
+                and any(m is None and lr is not None for m, lr in zip(ms, lrs, strict=True))
+                and all(m is None or m.abs_step < p.proj_strong_step for m in ms)):
+            # a faint far border whose stations found its edge at fewer than 3 of them: its
+            # smoothed gradient stays under proj_edge_min_gradient (proj_faint_min_gradient)
+            fr.count("projection_faint_border")
+            ms = [measure_projected(fr, lr, snr, p.proj_faint_min_gradient)
+                  if m is None and lr is not None else m for m, lr in zip(ms, lrs, strict=True)]
         if any(m is None or not m.ok for m in ms):
             fr.count("projection_line_failed")
             continue
@@ -210,7 +220,8 @@ def detect_projection(fr: Frame) -> Detection | None:
     return None
 
 
-def measure_projected(fr: Frame, ln: Line, snr: float = 0.0) -> Measured | None:
+def measure_projected(fr: Frame, ln: Line, snr: float = 0.0,
+                      min_gradient: float | None = None) -> Measured | None:
     """Measure a strip-refined projection candidate and run the per-line tests.
 
     ``proj_stations`` profiles, each averaged along its share of the line, the edge
@@ -221,7 +232,10 @@ def measure_projected(fr: Frame, ln: Line, snr: float = 0.0) -> Measured | None:
     border's support is at least ``snr / proj_full_support_snr`` (at most 1), the station
     support still deciding the strong-border test and which measurement is taken; with
     ``proj_weak_border_strip_line`` a border whose refit has a station support under
-    ``min_support`` takes the strip line's measurement when it passes.
+    ``min_support`` takes the strip line's measurement when it passes. ``min_gradient``:
+    the edge points' gradient floor, ``proj_edge_min_gradient`` by default
+    (:func:`detect_projection` passes ``proj_faint_min_gradient`` for a faint border its
+    stations lost, see the params).
     """
     p = fr.params
     seg = chord(fr.camera, ln, margin=0.0)
@@ -232,7 +246,8 @@ def measure_projected(fr: Frame, ln: Line, snr: float = 0.0) -> Measured | None:
     sc = fr.px_scale
     smooth = max(1, round(p.proj_smooth_px * sc)) if p.proj_smooth_px else 0
     kw: dict[str, Any] = dict(far_step=True, smooth=smooth,
-                              min_gradient=p.proj_edge_min_gradient,
+                              min_gradient=(p.proj_edge_min_gradient if min_gradient is None
+                                            else min_gradient),
                               inlier_tol=max(p.proj_inlier_tol_px * sc, p.inlier_tol_px))
     best: Measured | None = None
     best_station = 0.0
