@@ -624,9 +624,11 @@ def test_projection_search_snr_threshold_finds_fainter_pipes():
     assert all(res.truth.fully_in_view for res in frames)
     found = {name: _correct_detections(frames, kw, name)
              # (flattening the light cone's shading lowers the noise these steps are measured
-             # against, so proj_min_snr 6 finds them too: off for "old", as before it)
+             # against, so proj_min_snr 6 finds them too: off for "old", as before it; so is
+             # proj_faint_pair_snr, which keeps weaker pairs than proj_min_snr)
              for name, kw in (("new", {}), ("old", {"proj_min_snr": 6.0,
-                                                    "proj_flatten_px": 0.0}))}
+                                                    "proj_flatten_px": 0.0,
+                                                    "proj_faint_pair_snr": 0.0}))}
     assert found["new"] >= 3 and found["old"] == 0, found  # the test can fail
 
 
@@ -669,8 +671,10 @@ def test_projection_noise_is_the_floors_not_the_light_cones():
     # proj_min_snr; flattened, at 5.4-5.7
     frames = _bench_frames((60, 856), CAM, seed=1) + _bench_frames((75,), CAM, seed=4)
     assert all(res.truth.fully_in_view for res in frames)
+    # (unflattened, at 4.5-4.8 spreads they are faint pairs, proj_faint_pair_snr: off for "old")
     found = {name: _correct_detections(frames, kw, name)
-             for name, kw in (("new", {}), ("old", {"proj_flatten_px": 0.0}))}
+             for name, kw in (("new", {}), ("old", {"proj_flatten_px": 0.0,
+                                                    "proj_faint_pair_snr": 0.0}))}
     assert found == {"new": 3, "old": 0}, found  # the test can fail
 
 
@@ -717,6 +721,32 @@ def test_a_strong_projection_pair_gets_no_faint_border():
     frames = _bench_frames((1322,), CAM, seed=2)
     assert frames[0].truth.fully_in_view
     _assert_no_wrong_but_without(frames, CAM, {"proj_strong_step": 255.0}, 1)
+
+
+def test_a_far_pipe_just_under_proj_min_snr_is_found_as_a_faint_pair():
+    # far pipes at 3.5-4.0 m on gravel and sand in moderately turbid water (benchmark seeds 1,
+    # 2 and 5, 640x480): the weaker border stands at 4.6-4.9 robust spreads in the
+    # projections, under proj_min_snr (5); the band is 9-10 level px wide. As a faint pair
+    # (proj_faint_pair_snr 4.5, measured on the strip lines) each is found within 1.6 px
+    frames = (_bench_frames((1173, 1394), CAM, seed=1) + _bench_frames((552,), CAM, seed=2)
+              + _bench_frames((43, 1343), CAM, seed=5))
+    assert all(res.truth.fully_in_view for res in frames)
+    found = {"new": _correct_at(frames, CAM, {}),
+             "old": _correct_at(frames, CAM, {"proj_faint_pair_snr": 0.0})}
+    assert found["new"] == 5 and found["old"] == 0, found  # the test can fail
+
+
+def test_a_faint_pair_needs_a_band_wide_enough_and_its_strip_lines():
+    # proj_min_snr 4.5 for every pair made these wrong (benchmark frames, 640x480): bands of
+    # 4-6 level px inside a close pipe in murky water (seed 4 frame 1166) and between stones
+    # beside a close pipe in clear water (seed 6 frame 485), a far border refitted 3.4 px off
+    # (seed 1 frame 1173) and a murky pipe's borders 2.3-3.5 px off (seed 1 frame 16). A
+    # faint pair needs a band over 4 proj_step_px and is measured on its strip lines
+    frames = (_bench_frames((16, 1173), CAM, seed=1) + _bench_frames((1166,), CAM, seed=4)
+              + _bench_frames((485,), CAM, seed=6))
+    assert all(res.truth.in_view for res in frames)
+    _assert_no_wrong_but_without(frames, CAM, {"proj_faint_pair_snr": 0.0,
+                                               "proj_min_snr": 4.5}, 4)
 
 
 def test_projection_search_is_off_at_320x240():

@@ -118,7 +118,11 @@ keeps Canny + ``cv2.HoughLines`` at its heart and adds what makes it reliable:
    varies along each line and dominated the noise the steps are measured against); a step
    filter along ``ρ``; pairs of opposite-sign steps of
    ``proj_min_snr`` robust spreads, ``min_width_px``–``max_width_px`` apart, with no step
-   inside as strong as the weaker border (:func:`~.projection.projection_pairs`).
+   inside as strong as the weaker border (:func:`~.projection.projection_pairs`); after
+   them pairs whose weaker border stands at ``proj_faint_pair_snr`` to ``proj_min_snr``
+   spreads (a far pipe's in moderate water), only with a band wider than 4 ``proj_step_px``
+   (the inside test ran on it; narrower ones were edges within a close pipe or between
+   stones), their borders measured on their strip lines.
    The ``proj_max_candidates`` best are refined border by border on strip projections at
    full resolution (fine angle and offset, :func:`~.polish.strip_refine`), measured
    with ``proj_stations`` long-averaged profiles and the per-line tests (with the contrast

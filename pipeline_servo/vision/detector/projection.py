@@ -126,7 +126,9 @@ def projection_pairs(
     local extrema beyond ``proj_min_snr`` robust spreads pair up when they have opposite
     signs (one border darkens, the other brightens: the pipe differs from the floor on
     both sides), a width in ``[min_width_px, max_width_px]`` (scaled to the level) and no
-    step inside the band as strong as the weaker border.
+    step inside the band as strong as the weaker border. A pair whose weaker border stands
+    between ``proj_faint_pair_snr`` and ``proj_min_snr`` spreads is kept only when its band
+    is wider than ``4 s`` (the inside test ran on it); it sorts after every stronger pair.
     """
     p = fr.params
     s = p.proj_step_px
@@ -141,7 +143,9 @@ def projection_pairs(
     if int(okj.sum()) < 20:
         return []
     sigma = 1.4826 * float(np.median(A[okj])) + 1e-6
-    thr = p.proj_min_snr * sigma
+    thr_pair = p.proj_min_snr * sigma
+    thr = (min(p.proj_faint_pair_snr, p.proj_min_snr) * sigma if p.proj_faint_pair_snr > 0
+           else thr_pair)  # the extrema: faint pairs' borders too (proj_faint_pair_snr)
     scale = fr.camera.width / W
     w_lo, w_hi = p.min_width_px / scale, min(p.max_width_px / scale, float(min(H, W)))
     rho = j - 0.5 - (n - 1) / 2.0
@@ -162,6 +166,8 @@ def projection_pairs(
                 lo, hi = ka + 2 * s, kb - 2 * s
                 if hi > lo and float(A[i, lo:hi].max()) >= weak:
                     continue
+                if weak < thr_pair and hi <= lo:
+                    continue  # a faint pair needs an inside (band over 4 s) the test ran on
                 out.append((weak / sigma, int(i), float(rho[ka]), float(rho[kb]),
                             float(np.sign(S[i, ka]))))
     out.sort(key=lambda t: -t[0])
@@ -200,14 +206,16 @@ def detect_projection(fr: Frame) -> Detection | None:
                 lu = -lu
             lr = strip_refine(fr, lu, sg, sc)
             lrs.append(lr)
-            ms.append(None if lr is None else measure_projected(fr, lr, snr))
+            ms.append(None if lr is None else measure_projected(fr, lr, snr,
+                                                                strip=snr < p.proj_min_snr))
         if (0.0 < p.proj_faint_min_gradient < p.proj_edge_min_gradient
                 and any(m is None and lr is not None for m, lr in zip(ms, lrs, strict=True))
                 and all(m is None or m.abs_step < p.proj_strong_step for m in ms)):
             # a faint far border whose stations found its edge at fewer than 3 of them: its
             # smoothed gradient stays under proj_edge_min_gradient (proj_faint_min_gradient)
             fr.count("projection_faint_border")
-            ms = [measure_projected(fr, lr, snr, p.proj_faint_min_gradient)
+            ms = [measure_projected(fr, lr, snr, p.proj_faint_min_gradient,
+                                    strip=snr < p.proj_min_snr)
                   if m is None and lr is not None else m for m, lr in zip(ms, lrs, strict=True)]
         if any(m is None or not m.ok for m in ms):
             fr.count("projection_line_failed")
@@ -221,7 +229,8 @@ def detect_projection(fr: Frame) -> Detection | None:
 
 
 def measure_projected(fr: Frame, ln: Line, snr: float = 0.0,
-                      min_gradient: float | None = None) -> Measured | None:
+                      min_gradient: float | None = None, strip: bool = False
+                      ) -> Measured | None:
     """Measure a strip-refined projection candidate and run the per-line tests.
 
     ``proj_stations`` profiles, each averaged along its share of the line, the edge
@@ -235,7 +244,9 @@ def measure_projected(fr: Frame, ln: Line, snr: float = 0.0,
     ``min_support`` takes the strip line's measurement when it passes. ``min_gradient``:
     the edge points' gradient floor, ``proj_edge_min_gradient`` by default
     (:func:`detect_projection` passes ``proj_faint_min_gradient`` for a faint border its
-    stations lost, see the params).
+    stations lost, see the params). ``strip``: a border of a pair under ``proj_min_snr``
+    (``proj_faint_pair_snr``) takes the strip line's measurement whenever it passes (with
+    ``proj_weak_border_strip_line``).
     """
     p = fr.params
     seg = chord(fr.camera, ln, margin=0.0)
@@ -265,7 +276,7 @@ def measure_projected(fr: Frame, ln: Line, snr: float = 0.0,
             out = [dataclasses.replace(out[0], ok=False)]
         if out and (best is None or (out[0].ok and (
                 not best.ok or station > best_station
-                or (not refit and best_station < p.min_support
+                or (not refit and (strip or best_station < p.min_support)
                     and p.proj_weak_border_strip_line)))):
             best, best_station = out[0], station
     return best
