@@ -408,16 +408,19 @@ class DetectorParams:
         "weaker border has run on it (the two border steps' filter windows do not reach into "
         "the band's middle), and its borders are measured on their strip lines "
         "(proj_weak_border_strip_line), not the refit on the few stations that found such a "
-        "faint edge. A far pipe at 3.5-4 m in moderate water has its weaker border at 4.6-4.9 "
+        "faint edge. A far pipe at 3.5-4 m in moderate water has its weaker border at 4.57-4.91 "
         "spreads, its band 9-10 level px. proj_min_snr 4.5 for every pair (with "
         "proj_faint_min_gradient; seeds 1-6 at 640×480): 25 more correct, 4 more wrong: bands "
         "of 4-6 level px inside a close pipe or between stones (seed 4 frame 1166, seed 6 frame "
         "485), a far border refitted 3.4 px off while its strip line was 0.1 px off (seed 1 "
         "frame 1173) and a murky pipe's borders 2.3 and 3.5 px off (seed 1 frame 16, 0.6 and "
         "1.1 on the strip lines). As here: 26 more correct (5 far pipes at 3.5-4 m in moderate "
-        "water, 21 pipes in murky water), none lost, no false or wrong detection more; the "
-        "margin of the band width is 1 level px from the narrowest far pipe (9) and 2 from the "
-        "widest of the wrong bands (6)")
+        "water, 21 pipes in murky water), none lost, no false or wrong detection more. Margins: "
+        "the band width is 1 level px from the narrowest far pipe (9) and 2 from the widest of "
+        "the wrong bands (6); 4.0 found 10 more murky pipes but made 3 detections wrong, wide "
+        "pairs at 4.03-4.33 spreads (close pipes; seed 1 frame 640, seed 2 frame 209, seed 6 "
+        "frame 1431): 4.5 lies in the gap 4.33-4.57 between them and the far pipes, 0.07 from "
+        "the weakest far pipe")
     proj_max_candidates: int = _p(3, 1, 20, "candidate pairs of the projection search refined")
     proj_min_step_contrast: float = _p(
         3.5, 0.0, 255.0, "min_step_contrast of a projection border [DN], in its per-line test "
