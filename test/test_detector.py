@@ -624,9 +624,11 @@ def test_projection_search_snr_threshold_finds_fainter_pipes():
     assert all(res.truth.fully_in_view for res in frames)
     found = {name: _correct_detections(frames, kw, name)
              # (flattening the light cone's shading lowers the noise these steps are measured
-             # against, so proj_min_snr 6 finds them too: off for "old", as before it)
+             # against, so proj_min_snr 6 finds them too: off for "old", as before it; so is
+             # proj_faint_pair_snr, which keeps weaker pairs than proj_min_snr)
              for name, kw in (("new", {}), ("old", {"proj_min_snr": 6.0,
-                                                    "proj_flatten_px": 0.0}))}
+                                                    "proj_flatten_px": 0.0,
+                                                    "proj_faint_pair_snr": 0.0}))}
     assert found["new"] >= 3 and found["old"] == 0, found  # the test can fail
 
 
@@ -669,8 +671,10 @@ def test_projection_noise_is_the_floors_not_the_light_cones():
     # proj_min_snr; flattened, at 5.4-5.7
     frames = _bench_frames((60, 856), CAM, seed=1) + _bench_frames((75,), CAM, seed=4)
     assert all(res.truth.fully_in_view for res in frames)
+    # (unflattened, at 4.5-4.8 spreads they are faint pairs, proj_faint_pair_snr: off for "old")
     found = {name: _correct_detections(frames, kw, name)
-             for name, kw in (("new", {}), ("old", {"proj_flatten_px": 0.0}))}
+             for name, kw in (("new", {}), ("old", {"proj_flatten_px": 0.0,
+                                                    "proj_faint_pair_snr": 0.0}))}
     assert found == {"new": 3, "old": 0}, found  # the test can fail
 
 
@@ -693,6 +697,56 @@ def test_a_border_supported_by_its_projection_keeps_the_strip_line():
     frames = _bench_frames((460,), CAM, seed=1) + _bench_frames((594, 904), CAM, seed=4)
     assert all(res.truth.in_view for res in frames)
     _assert_no_wrong_but_without(frames, CAM, {"proj_weak_border_strip_line": False}, 3)
+
+
+def test_a_faint_far_border_is_measured_with_a_faint_gradient():
+    # far pipes at 3.9-4.0 m on gravel in moderately turbid water (benchmark seed 3, 640x480):
+    # the pair stands at 5.5-6 robust spreads in the projections and its strip lines lie within
+    # 1.5 px of the truth, but one 5-7 DN border's smoothed gradient (at most step / 5 DN/px)
+    # reached proj_edge_min_gradient (1 DN/px) at only 2 of its 12 stations: no measurement,
+    # no pipe. Measured again with proj_faint_min_gradient (0.7 DN/px), it has 9-10
+    frames = _bench_frames((755, 1247), CAM, seed=3)
+    assert all(res.truth.fully_in_view for res in frames)
+    found = {"new": _correct_at(frames, CAM, {}),
+             "old": _correct_at(frames, CAM, {"proj_faint_min_gradient": 0.0})}
+    assert found == {"new": 2, "old": 0}, found  # the test can fail
+
+
+def test_a_strong_projection_pair_gets_no_faint_border():
+    # gravel, moderately turbid water, pipe fully in view at 1.9 m (benchmark seed 2, 640x480,
+    # frame 1322): a projection pair of the pipe's 31 DN border and a 10 DN edge inside the
+    # pipe that the stations missed. Measured with proj_faint_min_gradient it passed (57 px
+    # off); a pair with a border of proj_strong_step (20 DN) or more is a close pipe, not a
+    # far one whose borders are both faint, and is not measured so
+    frames = _bench_frames((1322,), CAM, seed=2)
+    assert frames[0].truth.fully_in_view
+    _assert_no_wrong_but_without(frames, CAM, {"proj_strong_step": 255.0}, 1)
+
+
+def test_a_far_pipe_just_under_proj_min_snr_is_found_as_a_faint_pair():
+    # far pipes at 3.5-4.0 m on gravel and sand in moderately turbid water (benchmark seeds 1,
+    # 2 and 5, 640x480): the weaker border stands at 4.6-4.9 robust spreads in the
+    # projections, under proj_min_snr (5); the band is 9-10 level px wide. As a faint pair
+    # (proj_faint_pair_snr 4.5, measured on the strip lines) each is found within 1.6 px
+    frames = (_bench_frames((1173, 1394), CAM, seed=1) + _bench_frames((552,), CAM, seed=2)
+              + _bench_frames((43, 1343), CAM, seed=5))
+    assert all(res.truth.fully_in_view for res in frames)
+    found = {"new": _correct_at(frames, CAM, {}),
+             "old": _correct_at(frames, CAM, {"proj_faint_pair_snr": 0.0})}
+    assert found["new"] == 5 and found["old"] == 0, found  # the test can fail
+
+
+def test_a_faint_pair_needs_a_band_wide_enough_and_its_strip_lines():
+    # proj_min_snr 4.5 for every pair made these wrong (benchmark frames, 640x480): bands of
+    # 4-6 level px inside a close pipe in murky water (seed 4 frame 1166) and between stones
+    # beside a close pipe in clear water (seed 6 frame 485), a far border refitted 3.4 px off
+    # (seed 1 frame 1173) and a murky pipe's borders 2.3-3.5 px off (seed 1 frame 16). A
+    # faint pair needs a band over 4 proj_step_px and is measured on its strip lines
+    frames = (_bench_frames((16, 1173), CAM, seed=1) + _bench_frames((1166,), CAM, seed=4)
+              + _bench_frames((485,), CAM, seed=6))
+    assert all(res.truth.in_view for res in frames)
+    _assert_no_wrong_but_without(frames, CAM, {"proj_faint_pair_snr": 0.0,
+                                               "proj_min_snr": 4.5}, 4)
 
 
 def test_projection_search_is_off_at_320x240():

@@ -123,7 +123,11 @@ keeps Canny + ``cv2.HoughLines`` at its heart and adds what makes it reliable:
    varies along each line and dominated the noise the steps are measured against); a step
    filter along ``ρ``; pairs of opposite-sign steps of
    ``proj_min_snr`` robust spreads, ``min_width_px``–``max_width_px`` apart, with no step
-   inside as strong as the weaker border (:func:`~.projection.projection_pairs`).
+   inside as strong as the weaker border (:func:`~.projection.projection_pairs`); after
+   them pairs whose weaker border stands at ``proj_faint_pair_snr`` to ``proj_min_snr``
+   spreads (a far pipe's in moderate water), only with a band wider than 4 ``proj_step_px``
+   (the inside test ran on it; narrower ones were edges within a close pipe or between
+   stones), their borders measured on their strip lines.
    The ``proj_max_candidates`` best are refined border by border on strip projections at
    full resolution (fine angle and offset, :func:`~.polish.strip_refine`), measured
    with ``proj_stations`` long-averaged profiles and the per-line tests (with the contrast
@@ -135,7 +139,11 @@ keeps Canny + ``cv2.HoughLines`` at its heart and adds what makes it reliable:
    supported passing measurement taken; a border's support is at least its pair's projection
    SNR over ``proj_full_support_snr``: the stations lose a 4-6 DN edge to the texture, the
    projection measured it along its whole length, and such a border, failing on its
-   stations alone, keeps its strip line, ``proj_weak_border_strip_line``), and paired
+   stations alone, keeps its strip line, ``proj_weak_border_strip_line``; a border whose
+   stations found its edge at fewer than 3 of them is measured again with the gradient floor
+   ``proj_faint_min_gradient`` when neither border of the pair reaches ``proj_strong_step``:
+   the 5 px smoothed gradient of a 3.5-5 DN border stays under ``proj_edge_min_gradient``),
+   and paired
    with every pair test of step 6 and of the colour channel (the interior test with
    ``proj_interior_ratio``, across the band with ``proj_interior_across``), the band-profile
    tests whatever the confidence (a pair too narrow for them, ``≤ 4 band_step_px``, is

@@ -431,6 +431,27 @@ class DetectorParams:
         5.0, 0.0, 100.0, "min step of a candidate pair's weaker border in its projection "
         "profile over the robust spread (1.48 MAD) of the steps of all projections "
         "(benchmark at 640×480: 4 gave 2 false and 2 more wrong detections, 4.5–6 none)")
+    proj_faint_pair_snr: float = _p(
+        4.5, 0.0, 100.0, "a candidate pair whose weaker border stands between this and "
+        "proj_min_snr robust spreads is kept too (after every stronger candidate; 0 = off) when "
+        "its band is wider than 4 proj_step_px at the level (8 level px, 32 px at 640 px "
+        "width), so that the projection's test for a step inside the band as strong as the "
+        "weaker border has run on it (the two border steps' filter windows do not reach into "
+        "the band's middle), and its borders are measured on their strip lines "
+        "(proj_weak_border_strip_line), not the refit on the few stations that found such a "
+        "faint edge. A far pipe at 3.5-4 m in moderate water has its weaker border at 4.57-4.91 "
+        "spreads, its band 9-10 level px. proj_min_snr 4.5 for every pair (with "
+        "proj_faint_min_gradient; seeds 1-6 at 640×480): 25 more correct, 4 more wrong: bands "
+        "of 4-6 level px inside a close pipe or between stones (seed 4 frame 1166, seed 6 frame "
+        "485), a far border refitted 3.4 px off while its strip line was 0.1 px off (seed 1 "
+        "frame 1173) and a murky pipe's borders 2.3 and 3.5 px off (seed 1 frame 16, 0.6 and "
+        "1.1 on the strip lines). As here: 26 more correct (5 far pipes at 3.5-4 m in moderate "
+        "water, 21 pipes in murky water), none lost, no false or wrong detection more. Margins: "
+        "the band width is 1 level px from the narrowest far pipe (9) and 2 from the widest of "
+        "the wrong bands (6); 4.0 found 10 more murky pipes but made 3 detections wrong, wide "
+        "pairs at 4.03-4.33 spreads (close pipes; seed 1 frame 640, seed 2 frame 209, seed 6 "
+        "frame 1431): 4.5 lies in the gap 4.33-4.57 between them and the far pipes, 0.07 from "
+        "the weakest far pipe")
     proj_max_candidates: int = _p(3, 1, 20, "candidate pairs of the projection search refined")
     proj_min_step_contrast: float = _p(
         3.5, 0.0, 255.0, "min_step_contrast of a projection border [DN], in its per-line test "
@@ -463,6 +484,23 @@ class DetectorParams:
     proj_edge_min_gradient: float = _p(
         1.0, 0.0, 255.0, "edge_min_gradient of that measurement [DN/px] (the smoothed "
         "gradient of a soft border)")
+    proj_faint_min_gradient: float = _p(
+        0.7, 0.0, 255.0, "a projection border whose stations found its edge at fewer "
+        "than 3 of them (no measurement at all) is measured again with this "
+        "proj_edge_min_gradient [DN/px] (0 = off), when neither border of its pair has a step "
+        "of proj_strong_step or more: the smoothed gradient (2 proj_smooth_px + 1 = 5 px) of a "
+        "border of s DN is at most s / 5 DN/px, so proj_edge_min_gradient 1.0 needs 5 DN at "
+        "every station while the contrast floor proj_min_step_contrast admits 3.5 DN (0.7 = 3.5 "
+        "/ 5); a far pipe's border at 3.9-4 m in moderate water (5-7 DN) reached it at 2 of 12 "
+        "stations, so it had no measurement, and 0.7 at 9-10, the strip line within 1.5 px of "
+        "the truth. Only for such a border: 0.7 for every projection border changed the "
+        "measurements of others (seeds 1-5: 7 correct murky pipes lost, 4 more wrong). A pair "
+        "with a strong border is a close or clear-water pipe, where a border the stations miss "
+        "at 1 DN/px is no blurred border but texture or a growth patch (seed 2 frame 1322: a 31 "
+        "DN border paired with a 10 DN edge inside the pipe, 57 px off). Benchmark seeds 1-6 at "
+        "640×480: 19 more correct (3 far pipes at 3.9-4 m in moderate water, 16 pipes at "
+        "1.8-2.8 m in murky water), none lost, no false or wrong detection more; 320×240 "
+        "unchanged (no projection search there)")
     proj_inlier_tol_px: float = _p(
         2.0, 0.1, 10.0, "inlier_tol_px of that measurement [px, scaled; not below "
         "inlier_tol_px] (the edge points of a soft border scatter more)")
