@@ -451,7 +451,11 @@ class DetectorParams:
         "the wrong bands (6); 4.0 found 10 more murky pipes but made 3 detections wrong, wide "
         "pairs at 4.03-4.33 spreads (close pipes; seed 1 frame 640, seed 2 frame 209, seed 6 "
         "frame 1431): 4.5 lies in the gap 4.33-4.57 between them and the far pipes, 0.07 from "
-        "the weakest far pipe")
+        "the weakest far pipe. Held-out seeds 7-10 (never looked at while deciding), "
+        "640×480, against 0: 13 more correct (4 far pipes in moderate water, 9 in murky "
+        "water), none lost, 2 more wrong, both on gravel in murky water at 1.4-1.6 m (seed 7 "
+        "frame 881: a faint pair 37 px wide with one border 56 px off; seed 8 frame 1048: a "
+        "border 3.1 px off, at the 3 px limit); the band width does not tell them apart")
     proj_max_candidates: int = _p(3, 1, 20, "candidate pairs of the projection search refined")
     proj_min_step_contrast: float = _p(
         3.5, 0.0, 255.0, "min_step_contrast of a projection border [DN], in its per-line test "
