@@ -100,6 +100,28 @@ def encloses(p: DetectorParams, m1: Measured, m2: Measured, good: list[Measured]
     return False
 
 
+def _band_stations(m1: Measured, m2: Measured, n: int, fractions: NDArray[np.float64]
+                   ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64],
+                              float, float]:
+    """Stations across the band of a pair (undistorted px).
+
+    ``n`` points evenly along ``m1``'s inlier span (``pts``, (n, 2)), their feet on ``m2``'s
+    line (``on2``, (n, 2)), the points ``fractions`` of the way from each to its foot
+    (``mid``, (len(fractions)·n, 2), fraction-major), and the signs ``s1``, ``s2`` that point
+    from each border's line towards the other border (the inside).
+    """
+    l1, l2 = m1.line, m2.line
+    c1, c2 = m1.ends.mean(axis=0), m2.ends.mean(axis=0)
+    s1 = math.copysign(1.0, float(l1[:2] @ c2 + l1[2]))
+    s2 = math.copysign(1.0, float(l2[:2] @ c1 + l2[2]))
+    t = (np.arange(n) + 0.5) / n
+    pts = m1.ends[0][None, :] + t[:, None] * (m1.ends[1] - m1.ends[0])[None, :]
+    d2 = pts @ l2[:2] + l2[2]
+    on2 = pts - d2[:, None] * l2[None, :2]
+    mid = (pts[None, :, :] + fractions[:, None, None] * (on2 - pts)[None, :, :]).reshape(-1, 2)
+    return pts, on2, mid, s1, s2
+
+
 def interior_contrast(fr: Frame, image_f: NDArray[np.float32], polarity: float,
                       m1: Measured, m2: Measured, fractions: tuple[float, ...] = (0.5,)
                       ) -> tuple[float, float]:
@@ -111,15 +133,8 @@ def interior_contrast(fr: Frame, image_f: NDArray[np.float32], polarity: float,
     """
     p = fr.params
     l1, l2 = m1.line, m2.line
-    c1, c2 = m1.ends.mean(axis=0), m2.ends.mean(axis=0)
-    s1 = math.copysign(1.0, float(l1[:2] @ c2 + l1[2]))  # towards the inside from m1
-    s2 = math.copysign(1.0, float(l2[:2] @ c1 + l2[2]))
-    t = (np.arange(16) + 0.5) / 16.0
-    pts = m1.ends[0][None, :] + t[:, None] * (m1.ends[1] - m1.ends[0])[None, :]
-    d2 = pts @ l2[:2] + l2[2]
-    on2 = pts - d2[:, None] * l2[None, :2]
     fra = np.asarray(fractions, dtype=float)
-    mid = (pts[None, :, :] + fra[:, None, None] * (on2 - pts)[None, :, :]).reshape(-1, 2)
+    pts, on2, mid, s1, s2 = _band_stations(m1, m2, 16, fra)
     far = 0.5 * (p.far_window_px[0] + p.far_window_px[1]) * fr.px_scale
     out1 = pts - (s1 * far) * l1[None, :2]
     out2 = on2 - (s2 * far) * l2[None, :2]
@@ -254,15 +269,7 @@ def band_smoothness(fr: Frame, m1: Measured, m2: Measured) -> float:
     p = fr.params
     sc = fr.px_scale
     l1, l2 = m1.line, m2.line
-    c1, c2 = m1.ends.mean(axis=0), m2.ends.mean(axis=0)
-    s1 = math.copysign(1.0, float(l1[:2] @ c2 + l1[2]))  # towards the inside from m1
-    s2 = math.copysign(1.0, float(l2[:2] @ c1 + l2[2]))
-    t = (np.arange(24) + 0.5) / 24.0
-    pts = m1.ends[0][None, :] + t[:, None] * (m1.ends[1] - m1.ends[0])[None, :]
-    d2 = pts @ l2[:2] + l2[2]
-    on2 = pts - d2[:, None] * l2[None, :2]
-    fra = np.array([0.25, 0.5, 0.75])
-    mid = (pts[None, :, :] + fra[:, None, None] * (on2 - pts)[None, :, :]).reshape(-1, 2)
+    pts, on2, mid, s1, s2 = _band_stations(m1, m2, 24, np.array([0.25, 0.5, 0.75]))
     far = p.far_window_px[1] * sc
     outs = [np.concatenate([q - ((s * (far + k * p.band_smooth_window_px * sc))
                                  * ln[None, :2]) for k in (0.0, 1.0)])
