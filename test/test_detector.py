@@ -871,6 +871,29 @@ def test_strip_polish_straightens_borders_that_leave_the_rim():
                                  {"strip_polish": False}, 3)
 
 
+def test_strip_polish_takes_the_stronger_step_at_a_slightly_lower_support():
+    # benchmark frames at 640x480: a mid-range pipe on gravel (moderate water, 1.8 m, seed 2),
+    # one on tiles (murky water, 2.2 m, seed 9) and one on gravel partly in view (clear water,
+    # 2.6 m, seed 10): the refined Hough line of one border crosses the true border at 1-2
+    # degrees (one end 1.5-4.3 px, the other 5.0-13 px off): its stations find edge points of
+    # the border along one part and of stones or tile edges beside it along the other, as
+    # many as the true border's stations. The strip projection puts it on the border (within
+    # 0.8 px) with a larger step (11.8 vs 10.8, 19.7 vs 11.9, 34.9 vs 32.4 DN) at a support
+    # 0.00-0.02 lower, which the strict "larger support" rule of strip_polish refused
+    frames = (_bench_frames((606,), CAM, seed=2) + _bench_frames((716,), CAM, seed=9)
+              + _bench_frames((1117,), CAM, seed=10))
+    assert [res.truth.fully_in_view for res in frames] == [True, True, False]
+    found = {"new": _correct_at(frames, CAM, {}),
+             "old": _correct_at(frames, CAM, {"strip_polish_support_slack": 0.0})}
+    assert found == {"new": 3, "old": 0}, found  # the test can fail
+    assert _wrong_detections(frames, CAM, {"strip_polish_support_slack": 0.0}) == 3
+    # 640 px width and above only: at 320x240 the strip line of a close pipe's border (gravel,
+    # moderate water, 0.9 m, seed 3) moved onto its dark rim, 4 px off (6.5 px at 640), with a
+    # larger step (38.6 vs 32.5 DN) at a support 0.04 lower
+    cam = CameraModel.default(320, 240)
+    assert _correct_at(_bench_frames((1077,), cam, seed=3), cam, {}) == 1
+
+
 def test_projection_borders_keep_the_strip_line_when_it_is_better_supported():
     # far pipes on gravel in moderately turbid water (benchmark frames, 640x480, 3.3 and
     # 3.9 m): the refit of a strip-refined border on 12 long-averaged profiles drifts by 2-4

@@ -98,9 +98,13 @@ keeps Canny + ``cv2.HoughLines`` at its heart and adds what makes it reliable:
    **strip-polished** (``strip_polish``, :func:`~.polish.strip_polish`): each is
    re-located on projections of a strip along it (as the projection search's refinement,
    step 7) and measured again, and replaced when that measurement passes the per-line tests
-   with a larger support. A Hough line can be refined into a line that follows the border
-   along part of its length and leaves it a few degrees off elsewhere (a field joint or
-   growth where the pipe's step fades); the projection along the whole border finds it.
+   with a larger support, or with a larger step and a support less than
+   ``strip_polish_support_slack`` smaller on images at least ``pixel_scale_width`` wide (a
+   line crossing the border at 1-2° has as many stations with edge points, half of them on
+   stones beside the border, but a smaller step). A Hough line can be refined into a line
+   that follows the border along part of its length and leaves it a few degrees off
+   elsewhere (a field joint or growth where the pipe's step fades); the projection along the
+   whole border finds it.
 7. **Decision**: the most likely pair whose ``confidence`` ≥ ``min_confidence``, else "no
    pipeline" (``status`` ``"no_pipe"`` or ``"single_border"``; it never invents a border).
    **Colour fallback** (``colour_fallback``, BGR input only): when the grey search finds no pair,

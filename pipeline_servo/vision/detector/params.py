@@ -384,6 +384,19 @@ class DetectorParams:
         "proj_refine_angle_deg about the chord's midpoint)")
     strip_polish_shift_px: float = _p(
         4.0, 1.0, 40.0, "see strip_polish: shift range [px, scaled]")
+    strip_polish_support_slack: float = _p(
+        0.05, 0.0, 0.3, "see strip_polish: a re-located border that passes the per-line "
+        "tests with a larger |step| also replaces the border when its support is less than "
+        "this much smaller (0 = off: only a larger support replaces it). A refined Hough "
+        "line crossing the true border at 1-2 deg collects edge points of the border along "
+        "one half and of stones or the rim beside it along the other, as many stations as "
+        "the border itself, so support does not tell them apart; its side windows straddle "
+        "the border where it has left it, so its median step is smaller (benchmark 640x480, "
+        "seeds 1-10: 3 wrong made correct, supports 0.62 -> 0.62, 0.42 -> 0.40, 0.57 -> "
+        "0.55, steps 10.8 -> 11.8, 11.9 -> 19.7, 32.4 -> 34.9 DN, the borders then within "
+        "0.8 px; margin 0.03 over the 0.02 needed). Images at least pixel_scale_width wide "
+        "only: at 320x240 the strip line of a close pipe's border (0.9 m, gravel) moved "
+        "onto its dark rim, 4 px off, with a larger step at 0.04 less support")
     # -- projection search (fallback when the Canny/Hough searches find no pair)
     projection_search: bool = _p(
         True, None, None, "colour images: when the Canny/Hough searches (grey, then colour) "

@@ -51,7 +51,11 @@ def strip_polish(fr: Frame, m1: Measured, m2: Measured) -> tuple[Measured, Measu
     Each border is refined by :func:`strip_refine` (rotations within
     ``±strip_polish_angle_deg``, shifts within ``±strip_polish_shift_px``, the step of its
     sign), then measured again (:func:`measure_many`); it is replaced when that
-    measurement passes the per-line tests with a larger support. A Hough line refined into
+    measurement passes the per-line tests with a larger support, or with a larger
+    ``|step|`` and a support less than ``strip_polish_support_slack`` smaller (a line
+    crossing the border at 1-2 degrees finds edge points beside the border where it has
+    left it, as many as the border's own stations; images at least ``pixel_scale_width``
+    wide only). A Hough line refined into
     a line that follows the border along part of its length and leaves it elsewhere
     (interior detail, a field joint where the pipe's step vanishes) is tilted by a few
     degrees; the strip projection along the whole border finds the straight line.
@@ -71,7 +75,9 @@ def strip_polish(fr: Frame, m1: Measured, m2: Measured) -> tuple[Measured, Measu
     new = iter(measured_from(fr, m))
     out = [(next(new) if lr is not None else old) for old, lr in zip((m1, m2), refined,
                                                                       strict=True)]
-    out = [n if n.ok and n.support > o.support else o
+    slack = p.strip_polish_support_slack if fr.px_scale >= 1.0 else 0.0
+    out = [n if n.ok and (n.support > o.support or (n.support > o.support - slack
+                                                      and abs(n.step) > abs(o.step))) else o
            for o, n in zip((m1, m2), out, strict=True)]
     return out[0], out[1]
 
