@@ -525,6 +525,13 @@ def _assert_no_wrong_but_without(frames, cam, old_overrides, min_old_wrong):
     assert n_wrong["old"] >= min_old_wrong, n_wrong
 
 
+def _assert_found_only_with_defaults(frames, cam, old_overrides):
+    """Every one of ``frames`` correct with the defaults, none with ``old_overrides`` (the
+    test can fail: the parameters it switches off do the work)."""
+    found = {"new": _correct_at(frames, cam, {}), "old": _correct_at(frames, cam, old_overrides)}
+    assert found == {"new": len(frames), "old": 0}, found
+
+
 def test_a_border_is_not_paired_with_its_shadow_edge():
     # sand, moderate turbidity, pipe partly in view at 1.1 and 1.3 m (benchmark frames, 640x480):
     # the visible border paired with the soft edge of the pipe's shadow on the floor
@@ -707,9 +714,7 @@ def test_a_faint_far_border_is_measured_with_a_faint_gradient():
     # no pipe. Measured again with proj_faint_min_gradient (0.7 DN/px), it has 9-10
     frames = _bench_frames((755, 1247), CAM, seed=3)
     assert all(res.truth.fully_in_view for res in frames)
-    found = {"new": _correct_at(frames, CAM, {}),
-             "old": _correct_at(frames, CAM, {"proj_faint_min_gradient": 0.0})}
-    assert found == {"new": 2, "old": 0}, found  # the test can fail
+    _assert_found_only_with_defaults(frames, CAM, {"proj_faint_min_gradient": 0.0})
 
 
 def test_a_strong_projection_pair_gets_no_faint_border():
@@ -731,9 +736,7 @@ def test_a_far_pipe_just_under_proj_min_snr_is_found_as_a_faint_pair():
     frames = (_bench_frames((1173, 1394), CAM, seed=1) + _bench_frames((552,), CAM, seed=2)
               + _bench_frames((43, 1343), CAM, seed=5))
     assert all(res.truth.fully_in_view for res in frames)
-    found = {"new": _correct_at(frames, CAM, {}),
-             "old": _correct_at(frames, CAM, {"proj_faint_pair_snr": 0.0})}
-    assert found["new"] == 5 and found["old"] == 0, found  # the test can fail
+    _assert_found_only_with_defaults(frames, CAM, {"proj_faint_pair_snr": 0.0})
 
 
 def test_a_faint_pair_needs_a_band_wide_enough_and_its_strip_lines():
@@ -883,9 +886,7 @@ def test_strip_polish_takes_the_stronger_step_at_a_slightly_lower_support():
     frames = (_bench_frames((606,), CAM, seed=2) + _bench_frames((716,), CAM, seed=9)
               + _bench_frames((1117,), CAM, seed=10))
     assert [res.truth.fully_in_view for res in frames] == [True, True, False]
-    found = {"new": _correct_at(frames, CAM, {}),
-             "old": _correct_at(frames, CAM, {"strip_polish_support_slack": 0.0})}
-    assert found == {"new": 3, "old": 0}, found  # the test can fail
+    _assert_found_only_with_defaults(frames, CAM, {"strip_polish_support_slack": 0.0})
     assert _wrong_detections(frames, CAM, {"strip_polish_support_slack": 0.0}) == 3
     # 640 px width and above only: at 320x240 the strip line of a close pipe's border (gravel,
     # moderate water, 0.9 m, seed 3) moved onto its dark rim, 4 px off (6.5 px at 640), with a
@@ -1103,9 +1104,7 @@ def test_a_pipe_border_with_the_pipe_colour_inside_is_no_thin_line_side(width, s
     cam = CameraModel.default(width, width * 3 // 4)
     frames = _bench_frames(ks, cam, seed=seed)
     assert all(res.truth.fully_in_view for res in frames)
-    found = {"new": _correct_at(frames, cam, {}),
-             "old": _correct_at(frames, cam, {"colour_vetoes_thin_line": False})}
-    assert found["new"] == len(ks) and found["old"] == 0, found  # the test can fail
+    _assert_found_only_with_defaults(frames, cam, {"colour_vetoes_thin_line": False})
     # mono input: no colour, the rules apply as before
     mono = [dataclasses.replace(res, image=cv2.cvtColor(res.image, cv2.COLOR_BGR2GRAY))
             for res in frames]
@@ -1147,10 +1146,8 @@ def test_a_shorter_edge_beside_a_border_is_no_thin_line_twin(seed, ks):
     frames = _bench_frames(ks, CAM, seed=seed)
     assert all(res.truth.fully_in_view for res in frames)
     # (the projection search on the flattened image finds frame 1395's pipe too: off for "old")
-    found = {"new": _correct_at(frames, CAM, {}),
-             "old": _correct_at(frames, CAM, {"thin_line_twin_support_ratio": 0.0,
-                                              "proj_flatten_px": 0.0})}
-    assert found["new"] == len(ks) and found["old"] == 0, found  # the test can fail
+    _assert_found_only_with_defaults(frames, CAM, {"thin_line_twin_support_ratio": 0.0,
+                                                   "proj_flatten_px": 0.0})
 
 
 def test_a_faint_second_border_the_screen_ranked_out_is_measured_in_the_partner_search():
@@ -1161,9 +1158,7 @@ def test_a_faint_second_border_the_screen_ranked_out_is_measured_in_the_partner_
     # partner_direct measures it anyway: both borders within 1 px
     frames = _bench_frames((131,), CAM, seed=4)
     assert frames[0].truth.fully_in_view
-    found = {"new": _correct_at(frames, CAM, {}),
-             "old": _correct_at(frames, CAM, {"partner_direct": 0})}
-    assert found == {"new": 1, "old": 0}, found  # the test can fail
+    _assert_found_only_with_defaults(frames, CAM, {"partner_direct": 0})
 
 
 def test_a_short_line_beside_the_pipe_is_no_direct_partner():
@@ -1198,9 +1193,7 @@ def test_a_close_dark_pipe_with_a_faint_border_on_shaded_gravel_is_kept_by_its_s
     # keeps the pair: both borders within 3 px
     frames = _bench_frames((1220,), CAM, seed=5)
     assert frames[0].truth.fully_in_view
-    found = {"new": _correct_at(frames, CAM, {}),
-             "old": _correct_at(frames, CAM, {"mixed_polarity_smooth_band": 0.0})}
-    assert found == {"new": 1, "old": 0}, found  # the test can fail
+    _assert_found_only_with_defaults(frames, CAM, {"mixed_polarity_smooth_band": 0.0})
 
 
 def test_the_smooth_band_rule_is_off_at_320x240():
@@ -1221,6 +1214,4 @@ def test_the_other_border_of_a_pipe_along_the_image_edge_is_measured():
     # only: both borders within 3 px
     frames = _bench_frames((437,), CAM, seed=3) + _bench_frames((336,), CAM, seed=5)
     assert all(res.truth.fully_in_view for res in frames)
-    found = {"new": _correct_at(frames, CAM, {}),
-             "old": _correct_at(frames, CAM, {"partner_edge": False})}
-    assert found == {"new": 2, "old": 0}, found  # the test can fail
+    _assert_found_only_with_defaults(frames, CAM, {"partner_edge": False})

@@ -249,8 +249,6 @@ def colour_outside(fr: Frame, m1: Measured, m2: Measured) -> bool:
     return d is not None and d < p.pair_colour_min_interior
 
 
-
-
 def band_smoothness(fr: Frame, m1: Measured, m2: Measured) -> float:
     """How much smoother the band of a pair is than the floor beyond it (grey channel).
 
