@@ -1215,3 +1215,26 @@ def test_the_other_border_of_a_pipe_along_the_image_edge_is_measured():
     frames = _bench_frames((437,), CAM, seed=3) + _bench_frames((336,), CAM, seed=5)
     assert all(res.truth.fully_in_view for res in frames)
     _assert_found_only_with_defaults(frames, CAM, {"partner_edge": False})
+
+
+def test_a_coloured_pair_is_not_rejected_by_its_dark_rim_in_the_band_profile():
+    # gravel, moderately turbid and murky water, pipes fully in view at 2.0 and 0.95 m
+    # (benchmark seed 9, 640x480, frames 823 and 1191): the pair's weaker border is a faint
+    # grey step (3-8 DN) whose dark rim overshoots (5.2 steps) or leaves the band profile
+    # rough at that step's scale (1.8-2.0), above band_max_overshoot or band_max_roughness,
+    # so the true pair (confidence under band_check_confidence) was rejected: one border
+    # found. In the colour-opponent channel both borders' steps point into the band and its
+    # centre is as red as the pipe: colour_vetoes_band_overshoot keeps it (both within 0.4 px)
+    frames = _bench_frames((823, 1191), CAM, seed=9)
+    assert all(res.truth.fully_in_view for res in frames)
+    _assert_found_only_with_defaults(frames, CAM, {"colour_vetoes_band_overshoot": False})
+
+
+def test_the_colour_veto_of_the_band_overshoot_is_off_at_320x240():
+    # gravel, clear and moderately turbid water (benchmark seeds 3 and 5, 320x240, frames
+    # 509 and 795): at 320x240 colour_vetoes_band_overshoot kept wrong pairs (6 new wrong or
+    # false detections on seeds 1-11), so it runs at 640 px width and more only
+    cam = CameraModel.default(320, 240)
+    frames = _bench_frames((509,), cam, seed=3) + _bench_frames((795,), cam, seed=5)
+    assert _wrong_detections(frames, cam, {}) == 0
+

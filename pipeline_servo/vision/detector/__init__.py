@@ -80,7 +80,10 @@ keeps Canny + ``cv2.HoughLines`` at its heart and adds what makes it reliable:
    (``colour_vetoes_thin_line``: both borders' colour-opponent steps point into the band,
    and its centre is not less coloured than the floor beyond them by more than
    ``-thin_line_colour_min_interior``) is exempt from the two thin-line rules
-   (``thin_partner_*``, ``band_max_overshoot_confident``): in clear water a pipe's lit side
+   (``thin_partner_*``, ``band_max_overshoot_confident``), and on images at least
+   ``pixel_scale_width`` wide from ``band_max_overshoot`` and ``band_max_roughness``
+   (``colour_vetoes_band_overshoot``: measured in units of a faint border's step, a pipe's
+   dark rim overshoots and its shading is rough): in clear water a pipe's lit side
    against a bright floor is a weak, sharp step whose dark rim or shadow overshoots like a
    grout line's side, but the pipe is red-brown and the floor is not. Conversely, in a
    full search a grey pair whose band's centre is more than ``-pair_colour_min_interior``

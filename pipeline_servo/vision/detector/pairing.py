@@ -9,11 +9,11 @@ neither border the side of a thin line (:func:`is_thin_line_side`), sharpness, t
 ``mixed_polarity_min_step_ratio``; a sharp border in a pair of mixed polarity:
 ``mixed_polarity_max_sharpness``), the band-profile tests (:mod:`.band`), on a colour channel
 the coloured interior (:func:`coloured_interior`), on the grey channel a step that keeps its
-sign (else :func:`colour_steps_consistent`). On colour input a grey pair with the pipe's colour
-between its borders (:func:`coloured_pair`) is not rejected as a border paired with a thin
-line's side (``colour_vetoes_thin_line``), and in a full search a grey pair with the pipe's
-colour beyond a border is rejected (:func:`colour_outside`). The full search, the projection
-search and the tracker call it.
+sign (else :func:`colour_steps_consistent`). On colour
+input a grey pair with the pipe's colour between its borders (:func:`coloured_pair`) is not
+rejected as a border paired with a thin line's side (``colour_vetoes_thin_line``), and in a
+full search a grey pair with the pipe's colour beyond a border is rejected
+(:func:`colour_outside`). The full search, the projection search and the tracker call it.
 """
 
 from __future__ import annotations
@@ -394,10 +394,19 @@ def best_pair(
             if projected and outer_return(fr, m1, m2) > p.proj_max_outer_return:
                 fr.count("rejected_outer_return")
                 continue  # a border paired with an edge inside a pipe partly in view
-            if gated and (sal < p.band_min_salience or bt.overshoot > p.band_max_overshoot
-                          or bt.roughness > p.band_max_roughness
+            if gated and (sal < p.band_min_salience
                           or bt.outer_salience < p.band_min_outer_salience):
                 continue  # not the two borders of one pipe (see band_tests)
+            if gated and (bt.overshoot > p.band_max_overshoot
+                          or bt.roughness > p.band_max_roughness):
+                if (not p.colour_vetoes_band_overshoot or track is not None
+                        or fr.px_scale < 1.0):
+                    continue  # not the two borders of one pipe (see band_tests)
+                if coloured is None:
+                    coloured = coloured_pair(fr, m1, m2)
+                if not coloured:
+                    continue
+                fr.count("colour_kept_band_overshoot")  # a pipe's dark rim, growth inside
             if p.band_check_mixed_polarity and mixed and sal < p.band_min_salience:
                 fr.count("rejected_mixed_polarity")
                 continue  # two unrelated edges with a stronger step between them

@@ -255,6 +255,19 @@ class DetectorParams:
         "overshoots in the band profile. The pipe is red-brown, the floor is not (benchmark "
         "seeds 1-4: 7 pipes fully in view on gravel at 0.9-1.9 m found, 6 of them lost and "
         "1 wrong before, at both sizes; no detection lost, no false or wrong one added)")
+    colour_vetoes_band_overshoot: bool = _p(
+        True, None, None, "colour input, full search, images at least pixel_scale_width "
+        "wide: a grey pair of at most band_check_confidence with the pipe's colour between "
+        "its borders (pairing.coloured_pair, as for colour_vetoes_thin_line) is not rejected "
+        "by band_max_overshoot or band_max_roughness (band_min_salience and "
+        "band_min_outer_salience still apply). Both are measured in units of the weaker "
+        "border's step: a pipe's faint side (3-8 DN in grey) has its dark rim, where the "
+        "cylinder turns away from the light, overshoot by 2-5 steps, and the coating's "
+        "shading across the band is rough at that scale (1.8-2.0), as beside a thin line; "
+        "the pipe is red-brown, the floor and a thin line on it are not (benchmark seeds "
+        "1-12, 640x480: 5 pipes fully in view found, 1 wrong pair now correct, nothing "
+        "lost; at 320x240 it found 16 more on seeds 1-11 but made 6 new wrong or false "
+        "detections, so it runs at pixel_scale_width and above, a compromise)")
     thin_line_colour_min_interior: float = _p(
         -10.0, -255.0, 255.0, "see colour_vetoes_thin_line: min colour-opponent contrast "
         "[DN, colour_polarity sign] of the band's centre (1/4, 1/2, 3/4 of the way across, "
