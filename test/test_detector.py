@@ -848,8 +848,11 @@ def test_colour_steps_keep_grey_pairs_whose_grey_step_flips_on_gravel():
     # test rejected the true pair; in the colour-opponent channel the step keeps its sign
     frames = _bench_frames((387, 846), CAM)
     assert all(res.truth.fully_in_view for res in frames)
+    # (their grey steps also change sign in few long runs, so grey_step_max_sign_changes
+    # keeps them too: off for "old")
+    old = {"colour_step_consistency": 2.0, "grey_step_max_sign_changes": -1}
     found = {name: _correct_detections(frames, kw, name)
-             for name, kw in (("new", {}), ("old", {"colour_step_consistency": 2.0}))}
+             for name, kw in (("new", {}), ("old", old))}
     assert found["new"] == 2 and found["old"] == 0, found  # the test can fail
     # a line crossing a true border at a few degrees (its grey step flips where it leaves the
     # border) has the pipe on one side of its colour side windows; the colour steps are taken
@@ -1169,7 +1172,10 @@ def test_a_short_line_beside_the_pipe_is_no_direct_partner():
     # borders of a pipe in view run the same length)
     frames = _bench_frames((528,), CAM, seed=4)
     assert frames[0].truth.fully_in_view
-    _assert_no_wrong_but_without(frames, CAM, {"partner_direct_support_ratio": 0.0}, 1)
+    # (grey_step_max_sign_changes now keeps the true pair, ranked before the wrong one:
+    # off for "old")
+    _assert_no_wrong_but_without(frames, CAM, {"partner_direct_support_ratio": 0.0,
+                                               "grey_step_max_sign_changes": -1}, 1)
 
 
 def test_the_colour_fallback_measures_no_direct_partner():
@@ -1217,6 +1223,32 @@ def test_the_other_border_of_a_pipe_along_the_image_edge_is_measured():
     _assert_found_only_with_defaults(frames, CAM, {"partner_edge": False})
 
 
+@pytest.mark.parametrize("seed, ks", [(4, (528,)), (8, (915,)), (10, (292, 414))])
+def test_a_grey_step_flipping_in_long_runs_is_a_pipe_border(seed, ks):
+    # gravel, clear and moderately turbid water, close pipes fully in view at 0.6-0.9 m
+    # (benchmark seeds 4, 8 and 10, 640x480): a field joint or a growth patch along one
+    # border, or bright gravel beside part of it, so its grey step changes sign along it
+    # (grey_step_consistency 0.02-0.36) and, under the growth and at the joint, so does its
+    # colour-opponent step (colour_step_consistency fails): one border found. Along 32
+    # stations its step changes sign 1-4 times (long runs: the coating, the joint, the
+    # patch); grey_step_max_sign_changes keeps the pair: both borders within 1 px
+    frames = _bench_frames(ks, CAM, seed=seed)
+    assert all(res.truth.fully_in_view for res in frames)
+    _assert_found_only_with_defaults(frames, CAM, {"grey_step_max_sign_changes": -1})
+
+
+def test_a_line_crossing_the_border_is_not_kept_by_its_step_runs():
+    # gravel, moderately turbid water, close pipes fully in view at 0.8 and 1.05 m
+    # (benchmark seed 10, 640x480, frames 456 and 981): a line crossing the pipe's border
+    # at 2-4 degrees, from a growth patch's edge inside the pipe to the floor beyond, changes
+    # its step sign 2-3 times too (where it crosses), but has edge points along part of its
+    # length only (support 0.40-0.45); grey_step_runs_min_support rejects it (wrong pairs,
+    # 20 and 35 px off, without it)
+    frames = _bench_frames((456, 981), CAM, seed=10)
+    assert all(res.truth.fully_in_view for res in frames)
+    _assert_no_wrong_but_without(frames, CAM, {"grey_step_runs_min_support": 0.0}, 2)
+
+
 def test_a_coloured_pair_is_not_rejected_by_its_dark_rim_in_the_band_profile():
     # gravel, moderately turbid and murky water, pipes fully in view at 2.0 and 0.95 m
     # (benchmark seed 9, 640x480, frames 823 and 1191): the pair's weaker border is a faint
@@ -1238,3 +1270,12 @@ def test_the_colour_veto_of_the_band_overshoot_is_off_at_320x240():
     frames = _bench_frames((509,), cam, seed=3) + _bench_frames((795,), cam, seed=5)
     assert _wrong_detections(frames, cam, {}) == 0
 
+
+def test_a_line_along_growth_inside_the_pipe_is_not_kept_by_its_step_runs():
+    # tiled floor, clear water, pipe partly in view (benchmark seed 12, 640x480, frame 980):
+    # a line along the edges of growth patches inside the pipe flips its step at each patch
+    # (4 times, in long runs), but the pipe lies beyond it: the band is no more coloured
+    # than beyond it (0 DN), and grey_step_runs_min_colour rejects the pair (wrong without)
+    frames = _bench_frames((980,), CAM, seed=12)
+    assert frames[0].truth.in_view and not frames[0].truth.fully_in_view
+    _assert_no_wrong_but_without(frames, CAM, {"grey_step_runs_min_colour": -255.0}, 1)

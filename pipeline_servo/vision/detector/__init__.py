@@ -44,7 +44,15 @@ keeps Canny + ``cv2.HoughLines`` at its heart and adds what makes it reliable:
    the pipe brighter or darker than both sides (score bonus), on the grey channel a step that
    mostly keeps its sign along each border (``grey_step_consistency``: ``|median(step)| /
    median(|step|)``; a line chained from the edges of unrelated stones flips it at random, which
-   gave pairs on gravel with no pipe in view), and, for pairs of confidence up to
+   gave pairs on gravel with no pipe in view; else the colour steps keep their sign,
+   ``colour_step_consistency``, or, on colour images at least ``pixel_scale_width`` wide,
+   each inconsistent border of at least ``grey_step_runs_min_support`` changes the sign at
+   most ``grey_step_max_sign_changes`` times along it and the band is
+   ``grey_step_runs_min_colour`` more coloured than the floor beyond both borders: a field
+   joint or growth patch along a close pipe's border, or bright gravel beside part of it,
+   gives long runs of one sign; a line crossing the border at a few degrees is near an edge
+   over part of its length only, and a line along growth patches inside the pipe has the
+   pipe beyond it), and, for pairs of confidence up to
    ``band_check_confidence``, three tests on the **band profile** (the median over the band's
    length of the image across it, a Radon-like projection that averages floor texture out):
    the weaker border's step must be ``band_min_salience`` of the strongest step inside the

@@ -9,7 +9,7 @@ neither border the side of a thin line (:func:`is_thin_line_side`), sharpness, t
 ``mixed_polarity_min_step_ratio``; a sharp border in a pair of mixed polarity:
 ``mixed_polarity_max_sharpness``), the band-profile tests (:mod:`.band`), on a colour channel
 the coloured interior (:func:`coloured_interior`), on the grey channel a step that keeps its
-sign (else :func:`colour_steps_consistent`). On colour
+sign (else :func:`colour_steps_consistent`, else :func:`step_runs_consistent`). On colour
 input a grey pair with the pipe's colour between its borders (:func:`coloured_pair`) is not
 rejected as a border paired with a thin line's side (``colour_vetoes_thin_line``), and in a
 full search a grey pair with the pipe's colour beyond a border is rejected
@@ -194,6 +194,59 @@ def colour_steps_consistent(fr: Frame, m1: Measured, m2: Measured) -> bool:
         if a < p.min_step_contrast or float(np.median(step)) < p.colour_step_consistency * a:
             return False
     return True
+
+
+def step_sign_changes(fr: Frame, m: Measured, other: Measured, n: int = 32) -> int:
+    """How often ``m``'s step changes sign along it (``grey_step_max_sign_changes``).
+
+    At ``n`` stations evenly over ``m``'s inlier span: the mean of the frame's channel in
+    the side windows (:func:`side_windows`, 5 samples along the line) towards ``other``
+    minus the mean away from it; stations with ``|step| < min_step_contrast`` keep the
+    previous sign. Returns the number of sign changes between consecutive signed stations.
+    """
+    p = fr.params
+    near, far = side_windows(p, fr.px_scale)
+    offs = np.arange(math.ceil(near), math.floor(far) + 1, dtype=float)
+    c_o = other.ends.mean(axis=0)
+    n_in = m.line[:2] * math.copysign(1.0, float(m.line[:2] @ c_o + m.line[2]))
+    w = np.array([-n_in[1], n_in[0]])
+    t = (np.arange(n) + 0.5) / n
+    st = m.ends[0][None, :] + t[:, None] * (m.ends[1] - m.ends[0])[None, :]
+    al = np.array([-2.0, -1.0, 0.0, 1.0, 2.0])
+    o = np.concatenate([offs, -offs])
+    P = (st[:, None, None, :] + o[None, :, None, None] * n_in[None, None, None, :]
+         + al[None, None, :, None] * w[None, None, None, :])
+    Pi = to_image_px(fr.camera, fr.distorted, P).astype(np.float32).reshape(n, -1, 2)
+    v = cv2.remap(fr.image_f, Pi, None, cv2.INTER_LINEAR,
+                  borderMode=cv2.BORDER_REPLICATE).reshape(n, 2, -1).mean(axis=2)
+    step = v[:, 0] - v[:, 1]
+    sg = np.sign(step[np.abs(step) >= p.min_step_contrast])
+    return int(np.count_nonzero(sg[1:] != sg[:-1]))
+
+
+def step_runs_consistent(fr: Frame, m1: Measured, m2: Measured) -> bool:
+    """A grey pair whose inconsistent borders' steps change sign in few long runs.
+
+    Each border of ``m1``, ``m2`` that fails ``grey_step_consistency`` has a support of at
+    least ``grey_step_runs_min_support`` and changes its step sign at most
+    ``grey_step_max_sign_changes`` times (:func:`step_sign_changes`), and the band is more
+    coloured than the floor beyond both borders by ``grey_step_runs_min_colour``
+    (:func:`colour_band_contrast`: a line along growth patches inside the pipe has the pipe
+    beyond it). Grey channel of colour input, images at least ``pixel_scale_width`` wide;
+    ``False`` when off.
+    """
+    p = fr.params
+    if p.grey_step_max_sign_changes < 0 or fr.polarity or fr.px_scale < 1.0:
+        return False
+    for m, other in ((m1, m2), (m2, m1)):
+        if abs(m.step) / max(m.abs_step, 1e-6) >= p.grey_step_consistency:
+            continue
+        if m.support < p.grey_step_runs_min_support:
+            return False
+        if step_sign_changes(fr, m, other) > p.grey_step_max_sign_changes:
+            return False
+    d = colour_band_contrast(fr, m1, m2)  # the floor, not the pipe, beyond both borders
+    return d is not None and d >= p.grey_step_runs_min_colour
 
 
 def colour_band_contrast(fr: Frame, m1: Measured, m2: Measured) -> float | None:
@@ -434,6 +487,8 @@ def best_pair(
         elif (min(abs(m1.step) / max(m1.abs_step, 1e-6),
                   abs(m2.step) / max(m2.abs_step, 1e-6)) < p.grey_step_consistency
               and not colour_steps_consistent(fr, m1, m2)):
-            continue  # grey: a border whose step keeps flipping sign is chained texture
+            if not step_runs_consistent(fr, m1, m2):
+                continue  # grey: a border whose step keeps flipping sign is chained texture
+            fr.count("runs_kept_grey_pair")  # the step flips in long runs: coating, joint
         return m1, m2, float(np.clip(conf, 0.0, 1.0))
     return None

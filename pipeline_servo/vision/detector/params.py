@@ -188,6 +188,34 @@ class DetectorParams:
         "of each border, and median |step| ≥ min_step_contrast): a brown pipe on gravel is "
         "between the bright and the dark stones in grey, so its grey step flips along the "
         "border, but it is redder than every stone (> 1 = off)")
+    grey_step_max_sign_changes: int = _p(
+        4, -1, 31, "grey channel of colour input, images at least pixel_scale_width wide: a "
+        "pair (with grey_step_runs_min_colour) that fails grey_step_consistency and "
+        "colour_step_consistency is still accepted when each border that fails "
+        "grey_step_consistency changes its grey step sign at most this often along "
+        "it (32 stations over its inlier span, side windows, 5 samples along it; stations "
+        "under min_step_contrast keep the previous sign): a pipe's border between bright and "
+        "dark floor, or with a field joint or growth patch along it, has a step of one sign "
+        "over runs of tens of px (the coating, the joint, the patch; the floor beside it), a "
+        "line chained from unrelated stones flips it between neighbouring stations. "
+        "Benchmark seeds 1-12, 640x480: the true borders it keeps change sign 1-4 times, "
+        "and no pair on a frame without a pipe in view reached the test; 7 pipes found, "
+        "and one (seed 6 frame 277, moderate water) with a border 3.09 px off, where the "
+        "true border is too faint to measure (step fraction 0.25): a trade (-1 = off)")
+    grey_step_runs_min_support: float = _p(
+        0.5, 0.0, 1.0, "see grey_step_max_sign_changes: each border it keeps must have at "
+        "least this support (a line crossing the true border at 2-4 degrees, from a growth "
+        "patch's edge inside the pipe to the floor beyond, changes its step sign once too, "
+        "where it crosses, but is near an edge over part of its length only: support "
+        "0.40-0.45 on benchmark seed 10, the true borders kept 0.53-1.0)")
+    grey_step_runs_min_colour: float = _p(
+        5.0, -255.0, 255.0, "see grey_step_max_sign_changes: the pair's band must be more "
+        "coloured than the floor beyond both borders by at least this [DN, colour_polarity "
+        "sign] (pairing.colour_band_contrast, 1/4, 1/2, 3/4 of the way across): a line along "
+        "growth patches inside the pipe, whose step flips at each patch, has the pipe beyond "
+        "it (0-1.4 DN on benchmark seeds 9 and 12, 640x480; the true pairs kept 11-57 DN in "
+        "clear and moderate water, 19-24 DN in murky water; one murky pipe at 4.7 DN stays "
+        "unfound; = min_step_contrast, -255 = off)")
     band_check_confidence: float = _p(
         0.8, 0.0, 1.0, "the band-profile tests (band_*) check pairs of at most this "
         "confidence (1 = every pair): a confident pair of long, well-supported borders is "
