@@ -44,7 +44,15 @@ keeps Canny + ``cv2.HoughLines`` at its heart and adds what makes it reliable:
    the pipe brighter or darker than both sides (score bonus), on the grey channel a step that
    mostly keeps its sign along each border (``grey_step_consistency``: ``|median(step)| /
    median(|step|)``; a line chained from the edges of unrelated stones flips it at random, which
-   gave pairs on gravel with no pipe in view), and, for pairs of confidence up to
+   gave pairs on gravel with no pipe in view; else the colour steps keep their sign,
+   ``colour_step_consistency``, or, on colour images at least ``pixel_scale_width`` wide,
+   each inconsistent border of at least ``grey_step_runs_min_support`` changes the sign at
+   most ``grey_step_max_sign_changes`` times along it and the band is
+   ``grey_step_runs_min_colour`` more coloured than the floor beyond both borders: a field
+   joint or growth patch along a close pipe's border, or bright gravel beside part of it,
+   gives long runs of one sign; a line crossing the border at a few degrees is near an edge
+   over part of its length only, and a line along growth patches inside the pipe has the
+   pipe beyond it), and, for pairs of confidence up to
    ``band_check_confidence``, three tests on the **band profile** (the median over the band's
    length of the image across it, a Radon-like projection that averages floor texture out):
    the weaker border's step must be ``band_min_salience`` of the strongest step inside the
@@ -80,7 +88,10 @@ keeps Canny + ``cv2.HoughLines`` at its heart and adds what makes it reliable:
    (``colour_vetoes_thin_line``: both borders' colour-opponent steps point into the band,
    and its centre is not less coloured than the floor beyond them by more than
    ``-thin_line_colour_min_interior``) is exempt from the two thin-line rules
-   (``thin_partner_*``, ``band_max_overshoot_confident``): in clear water a pipe's lit side
+   (``thin_partner_*``, ``band_max_overshoot_confident``), and on images at least
+   ``pixel_scale_width`` wide from ``band_max_overshoot`` and ``band_max_roughness``
+   (``colour_vetoes_band_overshoot``: measured in units of a faint border's step, a pipe's
+   dark rim overshoots and its shading is rough): in clear water a pipe's lit side
    against a bright floor is a weak, sharp step whose dark rim or shadow overshoots like a
    grout line's side, but the pipe is red-brown and the floor is not. Conversely, in a
    full search a grey pair whose band's centre is more than ``-pair_colour_min_interior``
