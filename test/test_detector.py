@@ -553,11 +553,14 @@ def test_a_border_is_not_paired_with_a_grout_line():
     assert all(res.truth.in_view for res in frames)
     # (pair_colour_min_interior rejects some of these pairs too, the pipe's colour beyond a
     # border: off for "old")
+    # (band_max_outer_return rejects some of these pairs too, the next tile beyond a grout
+    # line's side: off for "old")
     _assert_no_wrong_but_without(frames, CAM, {"thin_partner_sharpness": 10.0,
                                                "band_max_overshoot_confident": 10.0,
                                                "mixed_polarity_min_step_ratio": 0.0,
                                                "mixed_polarity_max_sharpness": 10.0,
-                                               "pair_colour_min_interior": -255.0}, 3)
+                                               "pair_colour_min_interior": -255.0,
+                                               "band_max_outer_return": 10.0}, 3)
 
 
 def test_a_border_is_not_paired_with_an_edge_inside_the_pipe_at_320x240():
@@ -567,8 +570,11 @@ def test_a_border_is_not_paired_with_an_edge_inside_the_pipe_at_320x240():
     cam = CameraModel.default(320, 240)
     frames = _bench_frames((15, 23, 48, 270, 273, 658), cam)
     # (pair_max_axis_tilt_deg rejects one of these pairs too: off for "old")
+    # (band_max_outer_return rejects some of these pairs too, the next tile beyond a grout
+    # line's side: off for "old")
     _assert_no_wrong_but_without(frames, cam, {"band_min_outer_salience": 0.0,
-                                               "pair_max_axis_tilt_deg": 90.0}, 4)
+                                               "pair_max_axis_tilt_deg": 90.0,
+                                               "band_max_outer_return": 10.0}, 4)
 
 
 # far, faint pipes (2.2-3.9 m, 34-59 px wide at 640x480; benchmark frames): gravel and sand in
@@ -963,6 +969,42 @@ def test_a_close_pipe_border_is_not_paired_with_a_grout_line_beside_it():
                                                "pair_colour_min_interior": -255.0}, 4)
 
 
+@pytest.mark.parametrize("seed, ks", [(8, (616,)), (11, (1161,))])
+def test_a_pipe_border_is_not_paired_with_a_grout_line_the_next_tile_lies_beyond(seed, ks):
+    # tiled floor, clear water, pipe fully in view at 0.7 m (benchmark seeds 8 and 11,
+    # 640x480): the pipe's border paired with a grout line's side at 200-600 px (confidence
+    # 1.0; every other test passed it). Beyond the grout line the band profile returns to the
+    # tile's level inside the band (0.76-0.85 of the way), and the band is tile, no more
+    # coloured than the floor beyond (-57 and -54 DN); the pipe's own pair is found instead
+    frames = _bench_frames(ks, CAM, seed=seed)
+    assert all(res.truth.fully_in_view for res in frames)
+    _assert_found_only_with_defaults(frames, CAM, {"band_max_outer_return": 10.0})
+
+
+@pytest.mark.parametrize("seed, ks", [(3, (207, 724)), (4, (409, 843))])
+def test_two_grout_line_sides_around_one_tile_with_the_tiles_beyond_are_no_pair(seed, ks):
+    # tiled floor, clear and moderately turbid water, the pipe partly or not in view at
+    # 0.7-0.8 m (benchmark seeds 3 and 4, 640x480): the sides of two grout lines around one
+    # tile made a pair of confidence 1.0 (wrong or false before, 2 of 2 per seed); beyond
+    # each grout line lies the next tile (returns 0.82-1.11), and the band is tile
+    frames = _bench_frames(ks, CAM, seed=seed)
+    _assert_no_wrong_but_without(frames, CAM, {"band_max_outer_return": 10.0}, 2)
+
+
+@pytest.mark.parametrize("seed, k, old", [(12, 265, {"band_outer_return_max": 100.0}),
+                                          (9, 447, {"band_outer_return_colour": 255.0})])
+def test_a_pipe_on_gravel_whose_floor_returns_beyond_a_border_is_kept(seed, k, old):
+    # gravel, pipe fully in view at 0.6 and 0.9 m (benchmark seeds 12 and 9, 640x480): beyond
+    # a border the band profile returns to or past the band's level (a dark shadow or stone
+    # row beside the pipe, lit stones beyond): 2.5 of the way, past the band's level (seed 12,
+    # band colour contrast -39 DN: not counted, band_outer_return_max), 0.95 with the
+    # red-brown pipe inside (seed 9, 10.9 DN: band_outer_return_colour); without either
+    # limit the pair is rejected (seed 12: one border left) or a wrong pair found (seed 9)
+    frames = _bench_frames((k,), CAM, seed=seed)
+    assert frames[0].truth.fully_in_view
+    _assert_found_only_with_defaults(frames, CAM, old)
+
+
 def test_no_pipe_invented_on_one_tile_at_320x240_seed_2():
     # tiled floor, clear water, no pipe in view (benchmark seed 2, 320x240): one tile between
     # the sides of two grout lines (confidence 0.84-1.0), one of them the sharp side that
@@ -984,9 +1026,12 @@ def test_a_mixed_polarity_pair_must_be_salient(width, ks):
     # (mixed_polarity_max_sharpness rejects one of the 320x240 pairs too: off for "old")
     # (pair_colour_min_interior rejects some of these pairs too, the pipe's colour beyond a
     # border: off for "old")
+    # (band_max_outer_return rejects some of these pairs too, the next tile beyond a grout
+    # line's side: off for "old")
     _assert_no_wrong_but_without(frames, cam, {"band_check_mixed_polarity": False,
                                                "mixed_polarity_max_sharpness": 10.0,
-                                               "pair_colour_min_interior": -255.0}, 2)
+                                               "pair_colour_min_interior": -255.0,
+                                               "band_max_outer_return": 10.0}, 2)
 
 
 def test_no_pipe_invented_between_grout_lines_on_the_colour_channel():
@@ -1048,8 +1093,11 @@ def test_a_mixed_polarity_pair_has_no_border_as_sharp_as_a_grout_line(width, see
     frames = _bench_frames(ks, cam, seed=seed)
     # (pair_colour_min_interior rejects some of these pairs too, the pipe's colour beyond a
     # border: off for "old")
+    # (band_max_outer_return rejects some of these pairs too, the next tile beyond a grout
+    # line's side: off for "old")
     _assert_no_wrong_but_without(frames, cam, {"mixed_polarity_max_sharpness": 10.0,
-                                               "pair_colour_min_interior": -255.0}, len(ks))
+                                               "pair_colour_min_interior": -255.0,
+                                               "band_max_outer_return": 10.0}, len(ks))
 
 
 @pytest.mark.parametrize("width, ks", [(320, (194, 429, 625, 1011, 1318)), (640, (184, 350))])
@@ -1119,7 +1167,10 @@ def test_two_grout_line_sides_are_not_a_coloured_pair():
     # thin_line_colour_min_interior rejects (wrong without it)
     frames = _bench_frames((1213,), CAM, seed=2)
     assert frames[0].truth.in_view and not frames[0].truth.fully_in_view
-    _assert_no_wrong_but_without(frames, CAM, {"thin_line_colour_min_interior": -255.0}, 1)
+    # (band_max_outer_return rejects some of these pairs too, the next tile beyond a grout
+    # line's side: off for "old")
+    _assert_no_wrong_but_without(frames, CAM, {"thin_line_colour_min_interior": -255.0,
+                                               "band_max_outer_return": 10.0}, 1)
 
 
 @pytest.mark.parametrize("width, ks", [(640, (28, 1375)), (320, (80, 155, 983))])
@@ -1133,8 +1184,11 @@ def test_a_grey_pair_with_the_pipe_colour_beyond_a_border_is_rejected(width, ks)
     frames = _bench_frames(ks, cam, seed=2)
     # (partner_direct's lines change frame 28's candidates so that its wrong pair is not
     # chosen either: off for "old")
+    # (band_max_outer_return rejects some of these pairs too, the next tile beyond a grout
+    # line's side: off for "old")
     _assert_no_wrong_but_without(frames, cam, {"pair_colour_min_interior": -255.0,
-                                               "partner_direct": 0}, len(ks))
+                                               "partner_direct": 0,
+                                               "band_max_outer_return": 10.0}, len(ks))
 
 
 @pytest.mark.parametrize("seed, ks", [(2, (322,)), (4, (929, 1395))])

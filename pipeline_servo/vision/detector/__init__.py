@@ -60,7 +60,12 @@ keeps Canny + ``cv2.HoughLines`` at its heart and adds what makes it reliable:
    between two grout-line edges; a pipe hides the floor) and when a border at least
    ``band_overshoot_min_sharpness`` sharp overshoots (``band_max_overshoot_confident``: it is
    the side of a thin line: two grout-line sides around one tile, or a grout line just
-   outside a close pipe), and a pair whose band is brighter than one side and darker than
+   outside a close pipe), on colour input when, beyond either border, the band profile
+   returns to the band's level (``band_max_outer_return`` up to ``band_outer_return_max``
+   of the way, :func:`~.band.outer_returns`) and the band is no more coloured than the floor
+   beyond (``band_outer_return_colour``: the next tile beyond a grout line's side, a tile
+   inside the band; beyond a pipe's border lies the floor, and a pipe is red-brown), and a
+   pair whose band is brighter than one side and darker than
    the other must pass ``band_min_salience`` whatever its confidence
    (``band_check_mixed_polarity``).
    The softer border of a pair must be ``pair_min_sharpness`` sharp, on the grey channel

@@ -4,7 +4,8 @@
 the band's length: floor texture averages out); :func:`band_tests` measures on it the weaker
 border's salience, the overshoot of the borders, the roughness inside, the floor texture
 inside and outside (:func:`band_texture`) and the outer salience; :func:`outer_return` how far
-the profile beyond each border returns to the band's level (projection pairs).
+the profile beyond each border returns to the band's level (projection pairs; per border
+:func:`outer_returns`, full-search pairs).
 :func:`~.pairing.best_pair` applies the thresholds.
 """
 
@@ -190,36 +191,45 @@ def band_tests(fr: Frame, m1: Measured, m2: Measured) -> BandTests:
 def outer_return(fr: Frame, m1: Measured, m2: Measured) -> float:
     """How far the profile beyond a border returns to the band's level (the larger of two).
 
+    The larger of :func:`outer_returns` (``-inf`` when neither side gives a value).
+    """
+    return max(outer_returns(fr, m1, m2))
+
+
+def outer_returns(fr: Frame, m1: Measured, m2: Measured) -> tuple[float, float]:
+    """How far the profile beyond each border returns to the band's level (``m1``, ``m2``).
+
     On the band profile (:func:`band_profile`, extended beyond the borders as needed):
     with the medians ``in_i`` over the side window ``[n, f]`` (:func:`side_windows`)
     inside border ``i``, ``out_i`` over ``[n, f]`` outside it and ``beyond_i`` over the
     next window out, ``[f, 2f − n]``, ``(beyond_i − out_i) / (in_i − out_i)``. Outside a
     pipe's border lies the floor, which stays at the floor's level beyond the side window
     (about 0); a border paired with the edge of a growth patch inside a pipe that is only
-    partly in view has the pipe again beyond the patch, at the band's level (about 1).
+    partly in view has the pipe again beyond the patch, at the band's level (about 1), and
+    so has the side of a tile grout line the next tile beyond the grout line.
     The window is as narrow as the side windows so that the floor's own shading (the
     light cone's fall-off) changes little across it. A side whose windows are not in the
-    image gives no value (``-inf`` when neither does).
+    image gives no value (``-inf``).
     """
     n_px, f_px = side_windows(fr.params, fr.px_scale)
     w0 = pair_width(fr.camera, m1.line, m2.line)
     if not w0 >= 1.0:
-        return -math.inf
+        return -math.inf, -math.inf
     reach = 2.0 * f_px - n_px
     u, P, W = band_profile(fr, m1, m2, span=max(0.6, (reach + 1.0) / w0))
     x = u * W
     fin = np.isfinite(P)
 
-    worst = -math.inf
-    for x0, s_in in ((0.0, 1.0), (W, -1.0)):
+    out = [-math.inf, -math.inf]
+    for i, (x0, s_in) in enumerate(((0.0, 1.0), (W, -1.0))):
         l_in = _level(P, x, fin, *sorted((x0 + s_in * n_px, x0 + s_in * f_px)))
         l_out = _level(P, x, fin, *sorted((x0 - s_in * n_px, x0 - s_in * f_px)))
         l_far = _level(P, x, fin, *sorted((x0 - s_in * f_px, x0 - s_in * reach)))
         st = l_in - l_out
         if not (math.isfinite(st) and math.isfinite(l_far)) or abs(st) < 1e-6:
             continue
-        worst = max(worst, (l_far - l_out) / st)
-    return worst
+        out[i] = (l_far - l_out) / st
+    return out[0], out[1]
 
 
 def band_texture(

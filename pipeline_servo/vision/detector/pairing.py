@@ -25,7 +25,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from pipeline_servo.vision.detector.band import band_tests, outer_return
+from pipeline_servo.vision.detector.band import band_tests, outer_return, outer_returns
 from pipeline_servo.vision.detector.frame import Frame
 from pipeline_servo.vision.detector.lines import (
     axis_tilt_deg,
@@ -385,7 +385,8 @@ def best_pair(
         # the tests of every pair run when a pipe is acquired (full search, no track): the
         # tracker then follows that pair (tracked width, predicted borders)
         acquire = track is None and (p.band_max_inside_texture < 100.0
-                                     or p.band_max_overshoot_confident < 10.0)
+                                     or p.band_max_overshoot_confident < 10.0
+                                     or p.band_max_outer_return < 10.0)
         if gated or acquire:
             bt = band_tests(fr, m1, m2)
             sal = bt.salience
@@ -394,6 +395,13 @@ def best_pair(
             if projected and outer_return(fr, m1, m2) > p.proj_max_outer_return:
                 fr.count("rejected_outer_return")
                 continue  # a border paired with an edge inside a pipe partly in view
+            if (not projected and track is None and p.band_max_outer_return < 10.0
+                    and any(p.band_max_outer_return < r <= p.band_outer_return_max
+                            for r in outer_returns(fr, m1, m2))):
+                d = colour_band_contrast(fr, m1, m2)
+                if d is not None and d <= p.band_outer_return_colour:
+                    fr.count("rejected_tile_beyond")
+                    continue  # a grout line's side: the next tile beyond it, tile inside
             if gated and (sal < p.band_min_salience or bt.overshoot > p.band_max_overshoot
                           or bt.roughness > p.band_max_roughness
                           or bt.outer_salience < p.band_min_outer_salience):

@@ -210,6 +210,38 @@ class DetectorParams:
         "band_overshoot_min_sharpness sharp: two sides of different tile grout lines around "
         "one tile, or a close pipe's border and a grout line parallel to it just outside the "
         "pipe, make a confident pair (10 = off)")
+    band_max_outer_return: float = _p(
+        0.5, 0.0, 10.0, "colour input, full search (no track), grey pairs whatever their "
+        "confidence: a pair is rejected when, beyond either border, the band profile returns "
+        "more than this (and at most band_outer_return_max) of the way from the level "
+        "outside the border to the band's level inside it (band.outer_returns, as "
+        "proj_max_outer_return) and the band is at most band_outer_return_colour more "
+        "coloured than the floor beyond (10 = off). Beyond a pipe's border lies the floor; "
+        "beyond the side of a tile grout line lies the next tile, at the level of the tile "
+        "inside the band: two grout-line sides around one tile, or a close pipe's border "
+        "paired with a grout line, made confident pairs that every other test passed. "
+        "Benchmark 640x480, seeds 1-12, clear and moderate water, final full-search grey "
+        "pairs: 12 of 39 wrong or false ones returned 0.55-1.15 with a band colour contrast "
+        "of -58 to 0 DN (9 on tiles, 3 on gravel); every correct one (7034) that returned "
+        "more than 0.45 is on gravel (the pipe's shadow or a stone row beside it, lit stones "
+        "beyond), and "
+        "those returning 0.5-1.5 have the pipe's colour inside, 10.9 DN or more. Seeds 1-12, "
+        "all waters: 11 wrong or false detections gone at 640x480 (3 now correct), 5 at "
+        "320x240 (2 now correct), none lost, none added. Mono input: not applied (the colour "
+        "tells the tile from the pipe)")
+    band_outer_return_max: float = _p(
+        1.5, 0.0, 100.0, "see band_max_outer_return: a return beyond this is not counted: the "
+        "profile goes past the band's level by half a step, which the same tile on both "
+        "sides of a grout line does not do (wrong ones at most 1.15); the floor beyond is "
+        "another edge's side (a bright stone row, the light cone), correct pipes on gravel "
+        "returned 2.0-2.7 with band colour contrasts of -39 to -6 DN")
+    band_outer_return_colour: float = _p(
+        5.0, -255.0, 255.0, "see band_max_outer_return: the rule applies to a grey pair whose "
+        "band's centre (1/4, 1/2, 3/4 of the way across) is at most this [DN, "
+        "colour_polarity sign] more coloured than the floor beyond either border "
+        "(pairing.colour_band_contrast): a tile or floor between the borders, not the "
+        "red-brown pipe (wrong ones -58 to 0 DN, correct pipes returning 0.5-1.5 at 10.9 DN "
+        "or more; margin 5 DN each way)")
     band_overshoot_min_sharpness: float = _p(
         0.75, 0.0, 10.0, "see band_max_overshoot_confident [1/px]: a border this sharp that "
         "overshoots is the side of a thin line (about 1); the dark rim of a close lit pipe is "
