@@ -1005,6 +1005,28 @@ def test_a_pipe_on_gravel_whose_floor_returns_beyond_a_border_is_kept(seed, k, o
     _assert_found_only_with_defaults(frames, CAM, old)
 
 
+@pytest.mark.parametrize("seed, ks", [(2, (475,)), (3, (453,))])
+def test_a_projection_pair_contradicting_the_grey_border_is_anchored_on_it(seed, ks):
+    # gravel, moderately turbid and murky water, pipe fully in view at 2.6 m along the image's
+    # left edge and at 1.5 m (benchmark seeds 2 and 3, 640x480): the grey search found one
+    # border alone, 0.1 and 1.2 px from the truth; the projection search's pair had a border
+    # tilted 1.2-1.6 deg (wrong before: 4.6/5.6 and 0.3/8.0 px), up to 3.8 and 7.1 px from the
+    # grey border. Anchored on the grey border, with its partner strip-refined again, both
+    # pairs are correct (proj_anchor_min_px)
+    frames = _bench_frames(ks, CAM, seed=seed)
+    assert all(res.truth.fully_in_view for res in frames)
+    _assert_found_only_with_defaults(frames, CAM, {"proj_anchor_max_px": 0.0})
+
+
+def test_a_projection_pair_contradicting_the_grey_border_is_rejected_when_anchoring_fails():
+    # gravel, clear water, pipe in view (benchmark seed 9, 640x480, frame 952): the grey
+    # search's single border is 0.6 px from the truth, the projection pair 25 and 78 px off
+    # (its nearer border 17 px from the grey one, 7.9 deg). Anchored on the grey border, the
+    # partner fails the pair tests: no detection instead of a wrong one
+    frames = _bench_frames((952,), CAM, seed=9)
+    _assert_no_wrong_but_without(frames, CAM, {"proj_anchor_max_px": 0.0}, 1)
+
+
 def test_no_pipe_invented_on_one_tile_at_320x240_seed_2():
     # tiled floor, clear water, no pipe in view (benchmark seed 2, 320x240): one tile between
     # the sides of two grout lines (confidence 0.84-1.0), one of them the sharp side that
@@ -1209,10 +1231,13 @@ def test_a_faint_second_border_the_screen_ranked_out_is_measured_in_the_partner_
     # 131): one border is strong; the other is faint (10 DN) but runs the pipe's length.
     # The screen ranks it after eight shorter, stronger texture lines, so the grey search
     # found one border only and the projection search a pair 3.4 px off (wrong before).
-    # partner_direct measures it anyway: both borders within 1 px
+    # partner_direct measures it anyway: both borders within 1 px. (Without it,
+    # proj_anchor_min_px anchors that projection pair on the grey border and corrects it
+    # too: off for "old")
     frames = _bench_frames((131,), CAM, seed=4)
     assert frames[0].truth.fully_in_view
-    _assert_found_only_with_defaults(frames, CAM, {"partner_direct": 0})
+    _assert_found_only_with_defaults(frames, CAM, {"partner_direct": 0,
+                                                   "proj_anchor_max_px": 0.0})
 
 
 def test_a_short_line_beside_the_pipe_is_no_direct_partner():

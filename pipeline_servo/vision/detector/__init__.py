@@ -158,7 +158,13 @@ keeps Canny + ``cv2.HoughLines`` at its heart and adds what makes it reliable:
    tests whatever the confidence (a pair too narrow for them, ``≤ 4 band_step_px``, is
    rejected), and the outer-return test (``proj_max_outer_return``,
    :func:`~.band.outer_return`: beyond each border the floor's level, not the pipe again, as
-   beyond a growth edge inside a pipe partly in view).
+   beyond a growth edge inside a pipe partly in view). When the grey search had found one
+   good border alone, a pair with a border more than ``proj_anchor_min_px`` but at most
+   ``proj_anchor_max_px`` from it is **anchored** on it (:func:`~.projection.anchored_pair`:
+   the grey border, measured on full-resolution edge profiles, replaces that border, the
+   partner is strip-refined again from its direction) or, when that pair fails the pair
+   tests, rejected: the strip projection of a border with growth or stones along it, or
+   along the image's edge, tilts by 1-8°, and the pair with it.
 8. **Tracking** (``tracking``): the borders are predicted with constant velocity; the predicted
    borders are first re-measured directly (``track_direct``, search ``±track_search_px``, no
    Canny/Hough); when that fails, Canny + Hough run in a band of ``±track_roi_px`` around each

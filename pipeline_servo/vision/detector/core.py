@@ -128,13 +128,16 @@ def edge_partners(fr: Frame, m0: Measured, extra: NDArray[np.float64]) -> list[M
     return measured_from(fr, m) if m is not None else []
 
 
-def detect_full(fr: Frame, gray: NDArray[np.uint8]) -> Detection:
+def detect_full(fr: Frame, gray: NDArray[np.uint8], single: list[Measured] | None = None
+                ) -> Detection:
     """Full search on the current channel (steps 2-7 up to the colour fallback).
 
     Edges and Hough (:mod:`.edges`), screening and refinement (:mod:`.measure`), pairing
     (:mod:`.pairing`), the partner search when only one good border was found (with the
     lines near-parallel to it measured without the screening cut, :func:`partner_lines`),
-    strip polish and output (:mod:`.polish`).
+    strip polish and output (:mod:`.polish`). ``single``: when given and the result is
+    ``"single_border"``, that border's measurement is appended (the projection search's
+    anchor, ``proj_anchor_min_px``).
     """
     edges, level, dxdy = edge_map(fr, gray)
     lines = hough(fr, edges, level, dxdy)
@@ -166,7 +169,10 @@ def detect_full(fr: Frame, gray: NDArray[np.uint8]) -> Detection:
         return make_detection(fr, m1, m2, best[2], "detected", len(lines))
     good = [m for m in cands if m.ok]
     if good:
-        return single_detection(fr.camera, max(good, key=lambda m: m.support), len(lines))
+        m0 = max(good, key=lambda m: m.support)
+        if single is not None:
+            single.append(m0)
+        return single_detection(fr.camera, m0, len(lines))
     return Detection(None, 0.0, None, "no_pipe", n_candidates=len(lines))
 
 
@@ -220,7 +226,8 @@ class LineDetector:
         if det is None:
             channel = "grey"
             fr = self._frame_of(gray, channel, grey_small)
-            det = detect_full(fr, gray)
+            grey_single: list[Measured] = []  # the projection search's anchor
+            det = detect_full(fr, gray, grey_single)
             if det.borders is None and colour is not None:
                 work = self._use_colour(colour)
                 fr = self._frame_of(work, "colour", grey_small)
@@ -232,7 +239,7 @@ class LineDetector:
                     and self.camera.width >= p.proj_min_image_width):
                 fr = self._frame_of(self._use_colour(colour, p.proj_weights), "colour",
                                     grey_small)
-                det_p = detect_projection(fr)
+                det_p = detect_projection(fr, grey_single[0] if grey_single else None)
                 if det_p is not None:
                     det, channel = det_p, "colour"
                     self._count("projection")

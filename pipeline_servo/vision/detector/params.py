@@ -602,6 +602,32 @@ class DetectorParams:
         "with a larger support (the refit on proj_stations profiles of a faint border drifts "
         "by 2-4 px; benchmark at 640×480, seed 1: 2 more correct far pipes, offset p95 0.78 → "
         "0.69 px, no more wrong)")
+    proj_anchor_min_px: float = _p(
+        3.0, 0.0, 100.0, "a projection pair is checked against the border the grey "
+        "Canny/Hough search found alone (its single_border, measured on n_stations "
+        "full-resolution edge profiles, 0.0-0.5 px from the truth in every correct "
+        "projection detection that had one): when that border lies more than this, and at "
+        "most proj_anchor_max_px, from the nearest border of the pair (the larger distance "
+        "of its two extreme edge points from that border's line), the two measurements of "
+        "one border contradict each other. The strip projection of a border with growth, a "
+        "field joint or stones along it, or along the image's edge, tilts by 1-8 deg, and "
+        "the projection pair with it. The pair is then replaced by the grey border "
+        "(measured on the projection channel on its own line) and its partner strip-refined "
+        "again from the grey border's direction (within proj_angle_step_deg), when that "
+        "pair passes the pair tests; else it is rejected (a wrong border is worse than a "
+        "miss). Benchmark seeds 1-12 at 640×480, all waters: in the 251 correct projection "
+        "detections with a grey single border, it was at most 2.88 px from a border of the "
+        "pair; in the wrong ones 3.8, 7.1 and 17.1 px (seed 2 frame 475 and seed 3 frame 453 "
+        "now correct, seed 9 frame 952 now no detection) [px at 640 px width]")
+    proj_anchor_max_px: float = _p(
+        20.0, 0.0, 1000.0, "see proj_anchor_min_px: a grey single border farther than this "
+        "from both borders of a projection pair is not taken for one of them (a line "
+        "elsewhere on the floor or the pipe's other border) and does not change the pair. "
+        "Seeds 1-12 at 640×480: no projection pair had its grey border between 2.88 and 40 "
+        "px away other than the three wrong ones of proj_anchor_min_px; beyond 20 px two "
+        "more wrong ones (40 and 97 px; with 1000: one correct, one no detection), while "
+        "1040 grey single borders were no pipe border (floor lines, no pipe in view) "
+        "[px at 640 px width]; <= proj_anchor_min_px = off")
     # -- tracking
     tracking: bool = _p(True, None, None, "search around the previous borders first")
     track_roi_px: float = _p(24.0, 2.0, 200.0, "half-width of the band around a predicted border")

@@ -174,8 +174,50 @@ def projection_pairs(
     return out
 
 
-def detect_projection(fr: Frame) -> Detection | None:
-    """Projection search on the current channel (see the module docstring, step 7)."""
+def anchored_pair(fr: Frame, m1: Measured, m2: Measured, anchor: Measured, snr: float
+                  ) -> tuple[Measured, Measured] | None:
+    """The projection pair ``(m1, m2)`` checked against the grey search's single border.
+
+    ``anchor``: the good border the grey Canny/Hough search found alone (its
+    ``"single_border"``), measured at full resolution on ``n_stations`` edge profiles. When
+    a border of the pair lies within ``proj_anchor_max_px`` of it (the largest distance of
+    the anchor's two ends from that border's line) but farther than ``proj_anchor_min_px``,
+    the two measurements of one physical border contradict each other: the pair is then
+    replaced by the anchor (measured on the projection channel on its own line, no refit)
+    and the partner strip-refined again (:func:`~.polish.strip_refine`, within
+    ``±proj_angle_step_deg`` of the anchor's direction, about the partner's midpoint) and
+    measured (:func:`measure_projected`), if that pair passes :func:`~.pairing.best_pair`;
+    else ``None`` (the projection pair is rejected). Otherwise ``(m1, m2)`` unchanged.
+    """
+    p = fr.params
+    sc = fr.px_scale
+    d = [float(np.max(np.abs(anchor.ends @ m.line[:2] + m.line[2]))) for m in (m1, m2)]
+    i = int(np.argmin(d))
+    if not (p.proj_anchor_min_px * sc < d[i] <= p.proj_anchor_max_px * sc):
+        return m1, m2
+    fr.count("projection_anchor_contradicted")
+    partner = (m1, m2)[1 - i]
+    m = measure_projected(fr, anchor.line, snr, strip=snr < p.proj_min_snr,
+                          own_line=True)
+    n = anchor.line[:2] if float(anchor.line[:2] @ partner.line[:2]) > 0 else -anchor.line[:2]
+    mid = partner.ends.mean(axis=0)
+    lr = strip_refine(fr, np.array([n[0], n[1], -float(n @ mid)]),
+                      math.copysign(1.0, partner.step), 1.0)
+    mp = None if lr is None else measure_projected(fr, lr, snr, strip=snr < p.proj_min_snr)
+    if m is None or mp is None or not (m.ok and mp.ok):
+        return None
+    pair = best_pair(fr, [m, mp], None, projected=True)
+    if pair is None:
+        return None
+    fr.count("projection_anchored")
+    return pair[0], pair[1]
+
+
+def detect_projection(fr: Frame, anchor: Measured | None = None) -> Detection | None:
+    """Projection search on the current channel (see the module docstring, step 7).
+
+    ``anchor``: the grey search's single good border, if any (:func:`anchored_pair`).
+    """
     p = fr.params
     phis, P, level, (H, W) = radon(fr)
     cands = projection_pairs(fr, P, H, W)
@@ -224,13 +266,20 @@ def detect_projection(fr: Frame) -> Detection | None:
         if pair is None:
             fr.count("projection_pair_failed")
             continue
-        return make_detection(fr, pair[0], pair[1], pair[2], "detected", len(chosen))
+        m1, m2 = pair[0], pair[1]
+        if anchor is not None and p.proj_anchor_min_px < p.proj_anchor_max_px:
+            checked = anchored_pair(fr, m1, m2, anchor, snr)
+            if checked is None:
+                fr.count("projection_anchor_rejected")
+                continue
+            m1, m2 = checked
+        return make_detection(fr, m1, m2, pair[2], "detected", len(chosen))
     return None
 
 
 def measure_projected(fr: Frame, ln: Line, snr: float = 0.0,
-                      min_gradient: float | None = None, strip: bool = False
-                      ) -> Measured | None:
+                      min_gradient: float | None = None, strip: bool = False,
+                      own_line: bool = False) -> Measured | None:
     """Measure a strip-refined projection candidate and run the per-line tests.
 
     ``proj_stations`` profiles, each averaged along its share of the line, the edge
@@ -246,7 +295,8 @@ def measure_projected(fr: Frame, ln: Line, snr: float = 0.0,
     (:func:`detect_projection` passes ``proj_faint_min_gradient`` for a faint border its
     stations lost, see the params). ``strip``: a border of a pair under ``proj_min_snr``
     (``proj_faint_pair_snr``) takes the strip line's measurement whenever it passes (with
-    ``proj_weak_border_strip_line``).
+    ``proj_weak_border_strip_line``). ``own_line``: ``ln`` itself is measured, without the
+    refit (the grey search's border, :func:`anchored_pair`).
     """
     p = fr.params
     seg = chord(fr.camera, ln, margin=0.0)
@@ -263,7 +313,8 @@ def measure_projected(fr: Frame, ln: Line, snr: float = 0.0,
     best: Measured | None = None
     best_station = 0.0
     boost = min(1.0, snr / p.proj_full_support_snr) if p.proj_full_support_snr > 0 else 0.0
-    for refit in (True, False) if p.proj_keep_strip_line else (True,):
+    refits = (False,) if own_line else (True, False) if p.proj_keep_strip_line else (True,)
+    for refit in refits:
         m = measure_batch(fr, [ln], p.proj_stations, p.proj_measure_search_px * sc, 3,
                           along, refit=refit, **kw)
         station = float(m["support"][0]) if m is not None and len(m["support"]) else 0.0
