@@ -269,7 +269,8 @@ class DetectorParams:
         "colour_polarity sign] more coloured than the floor beyond either border "
         "(pairing.colour_band_contrast): a tile or floor between the borders, not the "
         "red-brown pipe (wrong ones -58 to 0 DN, correct pipes returning 0.5-1.5 at 10.9 DN "
-        "or more; margin 5 DN each way)")
+        "or more; margin 5 DN each way, on seeds 1-12; held-out seed 13 frame 113, gravel at "
+        "0.75 m, a correct pair returning 1.25 at 2.6 DN, is lost to it)")
     band_overshoot_min_sharpness: float = _p(
         0.75, 0.0, 10.0, "see band_max_overshoot_confident [1/px]: a border this sharp that "
         "overshoots is the side of a thin line (about 1); the dark rim of a close lit pipe is "
