@@ -128,16 +128,15 @@ def edge_partners(fr: Frame, m0: Measured, extra: NDArray[np.float64]) -> list[M
     return measured_from(fr, m) if m is not None else []
 
 
-def detect_full(fr: Frame, gray: NDArray[np.uint8], single: list[Measured] | None = None
-                ) -> Detection:
+def detect_full(fr: Frame, gray: NDArray[np.uint8]) -> tuple[Detection, Measured | None]:
     """Full search on the current channel (steps 2-7 up to the colour fallback).
 
     Edges and Hough (:mod:`.edges`), screening and refinement (:mod:`.measure`), pairing
     (:mod:`.pairing`), the partner search when only one good border was found (with the
     lines near-parallel to it measured without the screening cut, :func:`partner_lines`),
-    strip polish and output (:mod:`.polish`). ``single``: when given and the result is
-    ``"single_border"``, that border's measurement is appended (the projection search's
-    anchor, ``proj_anchor_min_px``).
+    strip polish and output (:mod:`.polish`). Also returns, when the result is
+    ``"single_border"``, that border's measurement (the projection search's anchor,
+    ``proj_anchor_min_px``), else ``None``.
     """
     edges, level, dxdy = edge_map(fr, gray)
     lines = hough(fr, edges, level, dxdy)
@@ -166,14 +165,12 @@ def detect_full(fr: Frame, gray: NDArray[np.uint8], single: list[Measured] | Non
         best = best_pair(fr, cands, None)
     if best is not None and best[2] >= p.min_confidence:
         m1, m2 = strip_polish(fr, best[0], best[1])
-        return make_detection(fr, m1, m2, best[2], "detected", len(lines))
+        return make_detection(fr, m1, m2, best[2], "detected", len(lines)), None
     good = [m for m in cands if m.ok]
     if good:
         m0 = max(good, key=lambda m: m.support)
-        if single is not None:
-            single.append(m0)
-        return single_detection(fr.camera, m0, len(lines))
-    return Detection(None, 0.0, None, "no_pipe", n_candidates=len(lines))
+        return single_detection(fr.camera, m0, len(lines)), m0
+    return Detection(None, 0.0, None, "no_pipe", n_candidates=len(lines)), None
 
 
 class LineDetector:
@@ -226,12 +223,11 @@ class LineDetector:
         if det is None:
             channel = "grey"
             fr = self._frame_of(gray, channel, grey_small)
-            grey_single: list[Measured] = []  # the projection search's anchor
-            det = detect_full(fr, gray, grey_single)
+            det, grey_single = detect_full(fr, gray)  # grey_single: the projection's anchor
             if det.borders is None and colour is not None:
                 work = self._use_colour(colour)
                 fr = self._frame_of(work, "colour", grey_small)
-                det_c = detect_full(fr, work)
+                det_c, _ = detect_full(fr, work)
                 if det_c.borders is not None:
                     det, channel = det_c, "colour"
                     self._count("colour")
@@ -239,7 +235,7 @@ class LineDetector:
                     and self.camera.width >= p.proj_min_image_width):
                 fr = self._frame_of(self._use_colour(colour, p.proj_weights), "colour",
                                     grey_small)
-                det_p = detect_projection(fr, grey_single[0] if grey_single else None)
+                det_p = detect_projection(fr, grey_single)
                 if det_p is not None:
                     det, channel = det_p, "colour"
                     self._count("projection")

@@ -160,6 +160,30 @@ def coloured_interior(fr: Frame, m1: Measured, m2: Measured, ratio: float,
     return d_1 >= ratio * m1.abs_step and d_2 >= ratio * m2.abs_step
 
 
+def station_steps(fr: Frame, image_f: NDArray[np.float32], m: Measured, other: Measured,
+                  n: int, offs: NDArray[np.float64], along: NDArray[np.float64]
+                  ) -> NDArray[np.float64]:
+    """The step of border ``m`` towards ``other`` at ``n`` stations, (n,) [DN of ``image_f``].
+
+    Stations evenly over ``m``'s inlier span (at ``(j + 0.5) / n``); at each, the mean of
+    ``image_f`` over the offsets ``offs`` [px] along the normal towards ``other``'s midpoint
+    and ``along`` [px] along the line, minus the same mean at ``-offs`` (bilinear, the image
+    edge replicated). Used by :func:`colour_steps_consistent` and :func:`step_sign_changes`.
+    """
+    c_o = other.ends.mean(axis=0)
+    n_in = m.line[:2] * math.copysign(1.0, float(m.line[:2] @ c_o + m.line[2]))
+    w = np.array([-n_in[1], n_in[0]])
+    t = (np.arange(n) + 0.5) / n
+    st = m.ends[0][None, :] + t[:, None] * (m.ends[1] - m.ends[0])[None, :]
+    o = np.concatenate([offs, -offs])
+    P = (st[:, None, None, :] + o[None, :, None, None] * n_in[None, None, None, :]
+         + along[None, None, :, None] * w[None, None, None, :])
+    Pi = to_image_px(fr.camera, fr.distorted, P).astype(np.float32).reshape(n, -1, 2)
+    v = cv2.remap(image_f, Pi, None, cv2.INTER_LINEAR,
+                  borderMode=cv2.BORDER_REPLICATE).reshape(n, 2, -1).mean(axis=2)
+    return v[:, 0] - v[:, 1]
+
+
 def colour_steps_consistent(fr: Frame, m1: Measured, m2: Measured) -> bool:
     """Whether a grey pair's borders keep one colour step sign (``colour_step_consistency``).
 
@@ -176,20 +200,8 @@ def colour_steps_consistent(fr: Frame, m1: Measured, m2: Measured) -> bool:
     near = side_windows(fr.params, fr.px_scale)[0]
     offs = np.linspace(1.0, near, max(2, math.ceil(near)))
     pol = float(p.colour_polarity) or 1.0
-    t = (np.arange(16) + 0.5) / 16.0
     for m, other in ((m1, m2), (m2, m1)):
-        c_o = other.ends.mean(axis=0)
-        n_in = m.line[:2] * math.copysign(1.0, float(m.line[:2] @ c_o + m.line[2]))
-        w = np.array([-n_in[1], n_in[0]])
-        st = m.ends[0][None, :] + t[:, None] * (m.ends[1] - m.ends[0])[None, :]
-        al = np.array([-1.0, 0.0, 1.0])
-        o = np.concatenate([offs, -offs])
-        P = (st[:, None, None, :] + o[None, :, None, None] * n_in[None, None, None, :]
-             + al[None, None, :, None] * w[None, None, None, :])
-        Pi = to_image_px(fr.camera, fr.distorted, P).astype(np.float32).reshape(16, -1, 2)
-        v = cv2.remap(colour_f, Pi, None, cv2.INTER_LINEAR,
-                      borderMode=cv2.BORDER_REPLICATE).reshape(16, 2, -1).mean(axis=2)
-        step = pol * (v[:, 0] - v[:, 1])
+        step = pol * station_steps(fr, colour_f, m, other, 16, offs, np.array([-1.0, 0.0, 1.0]))
         a = float(np.median(np.abs(step)))
         if a < p.min_step_contrast or float(np.median(step)) < p.colour_step_consistency * a:
             return False
@@ -207,19 +219,8 @@ def step_sign_changes(fr: Frame, m: Measured, other: Measured, n: int = 32) -> i
     p = fr.params
     near, far = side_windows(p, fr.px_scale)
     offs = np.arange(math.ceil(near), math.floor(far) + 1, dtype=float)
-    c_o = other.ends.mean(axis=0)
-    n_in = m.line[:2] * math.copysign(1.0, float(m.line[:2] @ c_o + m.line[2]))
-    w = np.array([-n_in[1], n_in[0]])
-    t = (np.arange(n) + 0.5) / n
-    st = m.ends[0][None, :] + t[:, None] * (m.ends[1] - m.ends[0])[None, :]
-    al = np.array([-2.0, -1.0, 0.0, 1.0, 2.0])
-    o = np.concatenate([offs, -offs])
-    P = (st[:, None, None, :] + o[None, :, None, None] * n_in[None, None, None, :]
-         + al[None, None, :, None] * w[None, None, None, :])
-    Pi = to_image_px(fr.camera, fr.distorted, P).astype(np.float32).reshape(n, -1, 2)
-    v = cv2.remap(fr.image_f, Pi, None, cv2.INTER_LINEAR,
-                  borderMode=cv2.BORDER_REPLICATE).reshape(n, 2, -1).mean(axis=2)
-    step = v[:, 0] - v[:, 1]
+    step = station_steps(fr, fr.image_f, m, other, n, offs,
+                         np.array([-2.0, -1.0, 0.0, 1.0, 2.0]))
     sg = np.sign(step[np.abs(step) >= p.min_step_contrast])
     return int(np.count_nonzero(sg[1:] != sg[:-1]))
 
