@@ -243,14 +243,16 @@ def accuracy(frames: list[Frame], seed: int, params: DetectorParams,
         off = [o for r in full if "off" in r for o in r["off"]]
         dq = [r["dq"] for r in full if "dq" in r]
         dU = [r["dU"] for r in full if "dU" in r]
+        n_correct = sum(r["detected"] and not r["wrong"] for r in full)
         return {
             "frames": len(sel),
             "full_view": len(full),
-            "detection_rate": (sum(r["detected"] and not r["wrong"] for r in full) / len(full))
-            if full else math.nan,
+            "correct": n_correct,
+            "detection_rate": (n_correct / len(full)) if full else math.nan,
             "detected_any_rate": (sum(r["detected"] for r in full) / len(full)) if full
             else math.nan,
             "no_pipe": len(none),
+            "false_detections": n_false,
             "false_detection_rate": (n_false / len(none)) if none else math.nan,
             "in_view": len(seen),
             "wrong_detections": n_wrong,
@@ -410,6 +412,14 @@ def markdown(res: dict[str, Any]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def write_results(out: Path, stem: str, res: dict[str, Any], md: str) -> None:
+    """Write ``out/stem.json`` (``res``) and ``out/stem.md`` (``md``), and print ``md``."""
+    out.mkdir(parents=True, exist_ok=True)
+    (out / f"{stem}.json").write_text(json.dumps(res, indent=2, default=str))
+    (out / f"{stem}.md").write_text(md)
+    print(md)
+
+
 def main(argv: list[str] | None = None) -> int:
     """Command line entry point."""
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
@@ -442,11 +452,7 @@ def main(argv: list[str] | None = None) -> int:
         "accuracy_by_size": accs,
         "speed": sp,
     }
-    args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "bench_detector.json").write_text(json.dumps(res, indent=2, default=str))
-    md = markdown(res)
-    (args.out / "bench_detector.md").write_text(md)
-    print(md)
+    write_results(args.out, "bench_detector", res, markdown(res))
     return 0
 
 
