@@ -876,7 +876,9 @@ def test_strip_polish_straightens_borders_that_leave_the_rim():
     assert all(res.truth.fully_in_view for res in frames)
     found = _correct_detections(frames, {}, "new")
     assert found == 2, found
-    assert _wrong_detections(frames, CAM, {"strip_polish": False}) == 2  # the test can fail
+    # (segment_polish, after it, re-locates these two borders too: off for "old")
+    assert _wrong_detections(frames, CAM, {"strip_polish": False,
+                                           "segment_polish": 0}) == 2  # the test can fail
     # the same at 320x240 (gravel, clear and moderate water, 1.8-3.6 m)
     cam = CameraModel.default(320, 240)
     _assert_no_wrong_but_without(_bench_frames((647, 664, 943), cam), cam,
@@ -902,6 +904,34 @@ def test_strip_polish_takes_the_stronger_step_at_a_slightly_lower_support():
     # larger step (38.6 vs 32.5 DN) at a support 0.04 lower
     cam = CameraModel.default(320, 240)
     assert _correct_at(_bench_frames((1077,), cam, seed=3), cam, {}) == 1
+
+
+def test_segment_polish_relocates_borders_along_growth_and_field_joints():
+    # close and mid-range pipes (benchmark frames, 640x480, moderate water: gravel 0.84 m
+    # seed 1, sand 0.84-0.92 m seeds 9, 10, 13, the last partly in view): bright green
+    # growth patches or a light field joint touch one border's silhouette over part of its
+    # length, where the floor-to-pipe step has the other sign; the stations followed the
+    # growth's inner edge and strip_polish's signed projection averaged the step to about
+    # zero there, so the border was refined 1.1-2.3 deg tilted, 4.6-8.9 px off (wrong
+    # detections). The strip projection cut into segments, each step of its own sign, finds
+    # the silhouette (then within 0.1-0.9 px)
+    frames = (_bench_frames((666,), CAM, seed=1) + _bench_frames((322,), CAM, seed=9)
+              + _bench_frames((178,), CAM, seed=10) + _bench_frames((495,), CAM, seed=13))
+    assert [res.truth.fully_in_view for res in frames] == [True, True, True, False]
+    _assert_found_only_with_defaults(frames, CAM, {"segment_polish": 0})
+    assert _wrong_detections(frames, CAM, {"segment_polish": 0}) == 4  # the test can fail
+
+
+def test_segment_polish_keeps_a_border_its_stations_do_not_confirm():
+    # pipes partly in view at 0.56 and 0.85 m (benchmark frames, 640x480, gravel in clear
+    # water seed 7, sand in murky water seed 10): one border is short (110-140 px of inlier
+    # span, across an image corner); its segments are short, and the best segmented
+    # projection follows the soft shading of the pipe's lit side beside it (ratio 1.14-1.26).
+    # Measured, that line turns 1.3-1.6 deg away from the projection's (the re-located
+    # borders of pipes fully in view: 0.1-0.6 deg) and would lie 7.7-8.7 px off
+    frames = _bench_frames((914,), CAM, seed=7) + _bench_frames((266,), CAM, seed=10)
+    assert all(res.truth.in_view and not res.truth.fully_in_view for res in frames)
+    _assert_no_wrong_but_without(frames, CAM, {"segment_polish_max_turn_deg": 90.0}, 2)
 
 
 def test_projection_borders_keep_the_strip_line_when_it_is_better_supported():
@@ -1251,10 +1281,11 @@ def test_a_short_line_beside_the_pipe_is_no_direct_partner():
     # borders of a pipe in view run the same length)
     frames = _bench_frames((528,), CAM, seed=4)
     assert frames[0].truth.fully_in_view
-    # (grey_step_max_sign_changes now keeps the true pair, ranked before the wrong one:
-    # off for "old")
+    # (grey_step_max_sign_changes now keeps the true pair, ranked before the wrong one, and
+    # segment_polish re-locates the wrong partner onto the border: both off for "old")
     _assert_no_wrong_but_without(frames, CAM, {"partner_direct_support_ratio": 0.0,
-                                               "grey_step_max_sign_changes": -1}, 1)
+                                               "grey_step_max_sign_changes": -1,
+                                               "segment_polish": 0}, 1)
 
 
 def test_the_colour_fallback_measures_no_direct_partner():

@@ -120,7 +120,17 @@ keeps Canny + ``cv2.HoughLines`` at its heart and adds what makes it reliable:
    stones beside the border, but a smaller step). A Hough line can be refined into a line
    that follows the border along part of its length and leaves it a few degrees off
    elsewhere (a field joint or growth where the pipe's step fades); the projection along the
-   whole border finds it.
+   whole border finds it. On images at least ``pixel_scale_width`` wide each border is then
+   **segment-polished** (``segment_polish``, :func:`~.polish.segment_polish`): re-located on
+   strip projections cut into ``segment_polish`` segments along it, a line's score the mean
+   of the segments' ``|step|`` (each segment's step of its own sign), within
+   ``±segment_polish_angle_deg`` and ``±segment_polish_shift_px``, and replaced when the
+   best line scores ``segment_polish_min_gain`` of the border and, measured with the edge
+   search ``±segment_polish_search_px``, passes the per-line tests with at least the
+   border's support in that measurement: where bright growth patches or a light field joint
+   touch the silhouette over part of its length the floor-to-pipe step has the other sign
+   there, which the signed strip projection averages to about zero, and the stations follow
+   the growth's inner edge; the border was refined 1-3° tilted, 3-12 px off at one end.
 7. **Decision**: the most likely pair whose ``confidence`` ≥ ``min_confidence``, else "no
    pipeline" (``status`` ``"no_pipe"`` or ``"single_border"``; it never invents a border).
    **Colour fallback** (``colour_fallback``, BGR input only): when the grey search finds no pair,

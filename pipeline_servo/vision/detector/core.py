@@ -37,7 +37,12 @@ from pipeline_servo.vision.detector.params import (
     DetectorParams,
     UnusableImageError,
 )
-from pipeline_servo.vision.detector.polish import make_detection, single_detection, strip_polish
+from pipeline_servo.vision.detector.polish import (
+    make_detection,
+    segment_polish,
+    single_detection,
+    strip_polish,
+)
 from pipeline_servo.vision.detector.projection import detect_projection
 from pipeline_servo.vision.detector.tracking import Track, detect_tracked, predict
 
@@ -164,7 +169,7 @@ def detect_full(fr: Frame, gray: NDArray[np.uint8]) -> tuple[Detection, Measured
         cands = dedupe(cands + measure_many(fr, scr) + direct)
         best = best_pair(fr, cands, None)
     if best is not None and best[2] >= p.min_confidence:
-        m1, m2 = strip_polish(fr, best[0], best[1])
+        m1, m2 = segment_polish(fr, *strip_polish(fr, best[0], best[1]))
         return make_detection(fr, m1, m2, best[2], "detected", len(lines)), None
     good = [m for m in cands if m.ok]
     if good:

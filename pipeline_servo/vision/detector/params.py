@@ -471,6 +471,46 @@ class DetectorParams:
         "0.8 px; margin 0.03 over the 0.02 needed). Images at least pixel_scale_width wide "
         "only: at 320x240 the strip line of a close pipe's border (0.9 m, gravel) moved "
         "onto its dark rim, 4 px off, with a larger step at 0.04 less support")
+    segment_polish: int = _p(
+        6, 0, 64, "images at least pixel_scale_width wide: after strip_polish, each border of "
+        "a full-search pair is re-located on strip projections cut into this many segments "
+        "along it (polish.segment_refine: rotations within ±segment_polish_angle_deg, shifts "
+        "within ±segment_polish_shift_px; a line's score is the length-weighted mean of the "
+        "segments' |step| [DN], each segment's step of its own sign; 0 or 1 = off). Where "
+        "bright green growth patches or a light field joint touch the silhouette over part of "
+        "its length, the floor-to-pipe step there has the other sign than along bare coating: "
+        "the signed projection of strip_polish averages it to about 0, and the stations' edge "
+        "points (±refine_search_px) follow the growth's inner edge a few px inside, so the "
+        "border is refined 1-3 deg tilted, 3-12 px off at one end. The re-located line "
+        "replaces the border when its score is segment_polish_min_gain of the border's and, "
+        "measured with the edge search ±segment_polish_search_px, it passes the per-line "
+        "tests with at least the support of the border measured the same way (benchmark "
+        "seeds 1-14 at 640x480, all waters: 7 wrong detections made correct, 5 of them of "
+        "pipes fully in view, the borders then within 0.1-1.4 px; no correct detection "
+        "lost, no new false or wrong; 15 of 9733 correct detections moved, 12 nearer the "
+        "truth, offset p95 0.782 -> 0.780 px). Images narrower than pixel_scale_width: off "
+        "(their borders are polished by polish_borders)")
+    segment_polish_angle_deg: float = _p(
+        3.0, 0.25, 10.0, "see segment_polish: rotation range [deg] about the chord's midpoint "
+        "(steps of proj_refine_angle_deg)")
+    segment_polish_shift_px: float = _p(
+        6.0, 1.0, 40.0, "see segment_polish: shift range [px, scaled]")
+    segment_polish_min_gain: float = _p(
+        1.1, 1.0, 10.0, "see segment_polish: min score of the re-located line / score of the "
+        "border (the best line of a correct border is the border itself: ratio 1.000 at the "
+        "median, 1.04 at p99, 1.16 at most over 1285 borders of 700 correct detections of "
+        "seeds 1-14; the 7 wrong borders re-located: 1.135-1.80; above the gain, the "
+        "support and turn tests decide)")
+    segment_polish_search_px: float = _p(
+        1.5, 0.5, 10.0, "see segment_polish: edge search half-width [px, scaled] of the "
+        "measurements of both lines (the growth's inner edge 3 px inside stays outside it)")
+    segment_polish_max_turn_deg: float = _p(
+        1.0, 0.0, 90.0, "see segment_polish: max angle [deg] between the re-located line and "
+        "its measurement: the stations' edge points must confirm the projection's line (the "
+        "7 wrong borders re-located: 0.04-0.64 deg, the 15 correct ones moved: at most 0.76; "
+        "on two short borders across an image corner of pipes partly in view, seed 7 frame "
+        "914 and seed 10 frame 266, the segments followed the soft shading of the pipe's lit "
+        "side and the measured line turned 1.28 and 1.58 deg, 7.7 and 8.7 px off; 90 = off)")
     # -- projection search (fallback when the Canny/Hough searches find no pair)
     projection_search: bool = _p(
         True, None, None, "colour images: when the Canny/Hough searches (grey, then colour) "

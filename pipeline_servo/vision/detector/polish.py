@@ -4,6 +4,8 @@
 borders are measured again on finely sampled profiles; :func:`strip_polish` (``strip_polish``,
 full search): each border re-located on projections of a strip along it
 (:func:`strip_refine`, which the projection search also uses) and measured again;
+:func:`segment_polish` (``segment_polish``, full search, after it): re-located on strip
+projections cut into segments, each of its own sign (:func:`segment_refine`);
 :func:`make_detection` builds the result of a pair (polished), :func:`single_detection` the
 ``"single_border"`` result.
 """
@@ -82,6 +84,43 @@ def strip_polish(fr: Frame, m1: Measured, m2: Measured) -> tuple[Measured, Measu
     return out[0], out[1]
 
 
+def segment_polish(fr: Frame, m1: Measured, m2: Measured) -> tuple[Measured, Measured]:
+    """The borders of a full-search pair re-located by :func:`segment_refine` (``segment_polish``).
+
+    Each border's best line ``l'`` (score ``S'``, the border's own ``S``) is measured
+    together with the border on ``n_stations`` profiles with the edge search
+    ``±segment_polish_search_px`` (:func:`~.measure.measure_batch`, refitted); ``l'``
+    replaces the border when ``S' ≥ segment_polish_min_gain · S``, its measurement
+    passes the per-line tests with a support at least the border's in that measurement,
+    and the measured line is within ``segment_polish_max_turn_deg`` of ``l'`` (the
+    stations' edge points confirm the projection's line).
+    The narrow search keeps the edge points on the silhouette where growth patches along
+    it have a stronger inner edge 3-5 px inside. Images at least ``pixel_scale_width``
+    wide only.
+    """
+    p = fr.params
+    if p.segment_polish < 2 or fr.px_scale < 1.0:
+        return m1, m2
+    out = []
+    for m in (m1, m2):
+        r = segment_refine(fr, m.line, p.segment_polish_shift_px * fr.px_scale,
+                           p.segment_polish_angle_deg, p.segment_polish)
+        if r is None or r[1] < p.segment_polish_min_gain * r[2]:
+            out.append(m)
+            continue
+        mb = measure_batch(fr, [m.line, r[0]], p.n_stations,
+                           p.segment_polish_search_px * fr.px_scale, 3,
+                           (-2.0, -1.0, 0.0, 1.0, 2.0), far_step=True)
+        if mb is None or len(mb["support"]) != 2 or mb["n_inliers"][1] < 3:
+            out.append(m)
+            continue
+        new = measured_from(fr, mb)[-1]
+        turn = math.degrees(math.acos(min(1.0, abs(float(new.line[:2] @ r[0][:2])))))
+        out.append(new if (new.ok and mb["support"][1] >= mb["support"][0]
+                           and turn <= p.segment_polish_max_turn_deg) else m)
+    return out[0], out[1]
+
+
 def strip_refine(fr: Frame, ln: Line, sign: float, level_scale: float,
                  angle_deg: float | None = None) -> Line | None:
     """Refine a coarse border by projections of a strip along it (full resolution).
@@ -139,6 +178,75 @@ def strip_refine(fr: Frame, ln: Line, sign: float, level_scale: float,
     n = np.array([math.cos(ang), math.sin(ang)])
     return np.array([n[0], n[1], -float(n @ (mid + o * np.array([math.cos(a0 + dd[ia]),
                                                                   math.sin(a0 + dd[ia])])))])
+
+
+def segment_refine(fr: Frame, ln: Line, shift_px: float, angle_deg: float, n_seg: int
+                   ) -> tuple[Line, float, float] | None:
+    """Re-locate a border on strip projections per segment, of either sign (``segment_polish``).
+
+    As :func:`strip_refine` (rotations about the chord's midpoint within ``±angle_deg`` in
+    steps of ``proj_refine_angle_deg``, shifts within ``±shift_px``, step filter of
+    half-width ``proj_refine_step_px``), but the strip is cut into ``n_seg`` segments along
+    the line, each projected on its own, and the score of a line is the length-weighted
+    mean of the segments' ``|step|``: ``S(φ, ρ) = Σ_j n_j |S_j(φ, ρ)| / Σ_j n_j`` [DN].
+    Where growth patches or a light field joint touch the silhouette the floor-to-pipe
+    step changes its sign along the border, and a signed projection along the whole
+    border averages it to about zero there. Returns the line, its score and the score of
+    the input line (rotation 0, shift 0), or None.
+    """
+    p = fr.params
+    seg = chord(fr.camera, ln, margin=0.0)
+    if seg is None:
+        return None
+    mid = seg.mean(axis=0)
+    half_len = 0.5 * float(np.hypot(*(seg[1] - seg[0])))
+    h = max(1, round(p.proj_refine_step_px * fr.px_scale))
+    R = math.ceil(shift_px) + h
+    offs = np.arange(-R, R + 1, dtype=float)
+    t = np.arange(-half_len, half_len + 1e-9, max(1.0, 2.0 * fr.px_scale))
+    n_d = max(1, round(angle_deg / p.proj_refine_angle_deg))
+    dd = np.radians(p.proj_refine_angle_deg) * np.arange(-n_d, n_d + 1)
+    a0 = math.atan2(ln[1], ln[0])
+    nrm = np.stack([np.cos(a0 + dd), np.sin(a0 + dd)], axis=1)  # (A, 2)
+    wdir = np.stack([-nrm[:, 1], nrm[:, 0]], axis=1)
+    pts = (mid[None, None, None, :] + offs[None, :, None, None] * nrm[:, None, None, :]
+           + t[None, None, :, None] * wdir[:, None, None, :])  # (A, O, T, 2)
+    Pi = to_image_px(fr.camera, fr.distorted, pts).astype(np.float32).reshape(len(dd), -1, 2)
+    v = cv2.remap(fr.image_f, Pi, None, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
+                  borderValue=float("nan")).reshape(len(dd), offs.size, t.size)
+    inside = np.isfinite(v).all(axis=1)  # (A, T): whole strip across in the image
+    vz = np.where(inside[:, None, :], v, 0.0)
+    edges_t = np.linspace(0, t.size, n_seg + 1).round().astype(int)
+    k = np.arange(h, offs.size - h + 1)  # step between samples k − 1 and k
+    num = np.zeros((len(dd), k.size))
+    den = np.zeros((len(dd), 1))
+    for j in range(n_seg):
+        sl = slice(edges_t[j], edges_t[j + 1])
+        n_j = inside[:, sl].sum(axis=1)[:, None].astype(float)  # (A, 1)
+        prof = vz[:, :, sl].sum(axis=2) / np.maximum(n_j, 1.0)  # (A, O)
+        c = np.concatenate([np.zeros((len(dd), 1)), np.cumsum(prof, axis=1)], axis=1)
+        S = np.abs(c[:, k + h] - 2.0 * c[:, k] + c[:, k - h]) / h
+        ok = n_j >= 8
+        num += np.where(ok, n_j * S, 0.0)
+        den += np.where(ok, n_j, 0.0)
+    if float(den.min()) < 8:
+        return None
+    S = num / den
+    ia, ik = np.unravel_index(int(np.argmax(S)), S.shape)
+    s_in = float(S[n_d, R - h:R - h + 2].max())  # steps at offsets ∓0.5: the input line
+
+    def vertex(y0: float, y1: float, y2: float) -> float:
+        den_ = y0 - 2.0 * y1 + y2
+        return float(np.clip(0.5 * (y0 - y2) / den_, -0.5, 0.5)) if den_ < -1e-12 else 0.0
+
+    do = vertex(S[ia, ik - 1], S[ia, ik], S[ia, ik + 1]) if 0 < ik < S.shape[1] - 1 else 0.0
+    da = vertex(S[ia - 1, ik], S[ia, ik], S[ia + 1, ik]) if 0 < ia < len(dd) - 1 else 0.0
+    o = offs[k[ik]] - 0.5 + do
+    ang = a0 + dd[ia] + da * (dd[1] - dd[0] if len(dd) > 1 else 0.0)
+    n = np.array([math.cos(ang), math.sin(ang)])
+    out = np.array([n[0], n[1], -float(n @ (mid + o * np.array([math.cos(a0 + dd[ia]),
+                                                                 math.sin(a0 + dd[ia])])))])
+    return out, float(S[ia, ik]), s_in
 
 
 def make_detection(fr: Frame, m1: Measured, m2: Measured, conf: float, status: str,
