@@ -127,7 +127,8 @@ keeps Canny + ``cv2.HoughLines`` at its heart and adds what makes it reliable:
    ``±segment_polish_angle_deg`` and ``±segment_polish_shift_px``, and replaced when the
    best line scores ``segment_polish_min_gain`` of the border and, measured with the edge
    search ``±segment_polish_search_px``, passes the per-line tests with at least the
-   border's support in that measurement: where bright growth patches or a light field joint
+   border's support in that measurement and turns at most ``segment_polish_max_turn_deg``
+   from the projection's line: where bright growth patches or a light field joint
    touch the silhouette over part of its length the floor-to-pipe step has the other sign
    there, which the signed strip projection averages to about zero, and the stations follow
    the growth's inner edge; the border was refined 1-3° tilted, 3-12 px off at one end.
