@@ -1358,3 +1358,50 @@ def test_a_line_along_growth_inside_the_pipe_is_not_kept_by_its_step_runs():
     frames = _bench_frames((980,), CAM, seed=12)
     assert frames[0].truth.in_view and not frames[0].truth.fully_in_view
     _assert_no_wrong_but_without(frames, CAM, {"grey_step_runs_min_colour": -255.0}, 1)
+
+
+@pytest.mark.parametrize("seed, ks", [(1, (666,)), (9, (936,)), (10, (734,)), (12, (936,))])
+def test_a_colour_verified_partner_may_fail_a_grey_per_line_test(seed, ks):
+    # gravel and tiles, clear and moderately turbid water, close pipes fully in view at
+    # 0.8-1.1 m (benchmark seeds 1, 9, 10 and 12, 640x480): the other border was refined
+    # within 0.3 px but failed one grey per-line test: the far-window step (the lit pipe
+    # 12-20 px inside as bright as the floor beyond: ratio 0.13-0.20), or the sharpness and
+    # step fraction (the dark rim: 1.27-1.86 and 0.25-0.27), so one border was found (seed
+    # 1: a wrong pair from the colour fallback instead). The band between the two has the
+    # pipe's colour (colour steps into it along both borders, 34-113 DN more coloured than
+    # the floor beyond): colour_partner pairs it
+    frames = _bench_frames(ks, CAM, seed=seed)
+    assert all(res.truth.fully_in_view for res in frames)
+    _assert_found_only_with_defaults(frames, CAM, {"colour_partner": False})
+
+
+def test_two_grout_line_sides_are_no_colour_verified_pair():
+    # tiled floor, moderately turbid water, pipe partly in view at 0.57 m (benchmark seed 7,
+    # 640x480, frame 684): the two sides of different grout lines around a tile, one failing
+    # the far-window test (ratio 0.075: a thin line's side), pass coloured_pair's lenient
+    # colour test (-4 DN); colour_partner_min_far_ratio and colour_partner_min_colour each
+    # reject the pair (wrong without both)
+    frames = _bench_frames((684,), CAM, seed=7)
+    assert frames[0].truth.in_view
+    _assert_no_wrong_but_without(frames, CAM, {"colour_partner_min_far_ratio": 0.0,
+                                               "colour_partner_min_colour": -10.0}, 1)
+
+
+def test_of_two_refinements_of_one_border_with_equal_support_the_passing_one_is_kept():
+    # gravel, moderately turbid water, pipe fully in view at 1.2 m (benchmark seed 7,
+    # 640x480, frame 495): two Hough lines refined onto the faint other border, support 0.97
+    # both; the first measured failed the step and sharpness tests (4.5 DN, 1.53), the other
+    # passed (5.9 DN, 1.09), and dedupe kept the first: one border found
+    frames = _bench_frames((495,), CAM, seed=7)
+    assert frames[0].truth.fully_in_view
+    _assert_found_only_with_defaults(frames, CAM, {"dedupe_prefer_ok": False})
+
+
+def test_a_colour_verified_direct_partner_may_be_shorter():
+    # gravel, moderately turbid water, pipe fully in view at 1.45 m (benchmark seed 8,
+    # 640x480, frame 309): the partner search's direct line on the other border has 0.68 of
+    # the good border's support (partner_direct_support_ratio 0.7: dropped); the pair has
+    # the pipe's colour between its borders (25 DN), colour_partner_support_ratio keeps it
+    frames = _bench_frames((309,), CAM, seed=8)
+    assert frames[0].truth.fully_in_view
+    _assert_found_only_with_defaults(frames, CAM, {"colour_partner_support_ratio": 1.0})

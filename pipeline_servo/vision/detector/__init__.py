@@ -109,7 +109,17 @@ keeps Canny + ``cv2.HoughLines`` at its heart and adds what makes it reliable:
    the screening dropped, near-parallel to the border at a pipe width from it, kept only with
    ``partner_direct_support_ratio`` of the border's support (both borders of a pipe in view
    are equally long), and measures those too near the image's edge for the far windows with
-   the side windows only (``partner_edge``: a pipe along the image's edge). The two borders
+   the side windows only (``partner_edge``: a pipe along the image's edge). When that finds
+   no pair either, on the grey channel of colour input at least ``pixel_scale_width`` wide, a
+   refined line that fails only the step-fraction, sharpness or far-window test, within the
+   ``colour_partner_*`` limits, may be the partner of a pair with the pipe's colour between
+   its borders (``colour_partner``, :func:`~.pairing.colour_partner_pair`: ``coloured_pair``
+   and a band ``colour_partner_min_colour`` more coloured than the floor beyond both; every
+   pair test applies): a close pipe's dark rim, its lit side against a bright floor or
+   bright stones beside it make its border look like a thin line's side on the grey channel
+   alone; and a direct partner line so coloured needs only ``colour_partner_support_ratio``
+   of the border's support. (Two refinements of one border with the same support: the one
+   passing the per-line tests is kept, ``dedupe_prefer_ok``.) The two borders
    of the pair chosen are then
    **strip-polished** (``strip_polish``, :func:`~.polish.strip_polish`): each is
    re-located on projections of a strip along it (as the projection search's refinement,

@@ -30,7 +30,11 @@ from pipeline_servo.vision.detector.measure import (
     screen,
     side_windows,
 )
-from pipeline_servo.vision.detector.pairing import best_pair
+from pipeline_servo.vision.detector.pairing import (
+    best_pair,
+    colour_partner_pair,
+    colour_verified,
+)
 from pipeline_servo.vision.detector.params import (
     Detection,
     DetectorInputError,
@@ -134,15 +138,17 @@ def detect_full(fr: Frame, gray: NDArray[np.uint8]) -> tuple[Detection, Measured
     Edges and Hough (:mod:`.edges`), screening and refinement (:mod:`.measure`), pairing
     (:mod:`.pairing`), the partner search when only one good border was found (with the
     lines near-parallel to it measured without the screening cut, :func:`partner_lines`),
-    strip polish and output (:mod:`.polish`). Also returns, when the result is
-    ``"single_border"``, that border's measurement (the projection search's anchor,
-    ``proj_anchor_min_px``), else ``None``.
+    strip polish and output (:mod:`.polish`); when that finds no pair, a colour-verified
+    partner (:func:`~.pairing.colour_partner_pair`, ``colour_partner``). Also returns,
+    when the result is ``"single_border"``, that border's measurement (the projection
+    search's anchor, ``proj_anchor_min_px``), else ``None``.
     """
     edges, level, dxdy = edge_map(fr, gray)
     lines = hough(fr, edges, level, dxdy)
-    cands = dedupe(measure_many(fr, screen(fr, lines)))
-    best = best_pair(fr, cands, None)
     p = fr.params
+    prefer_ok = p.dedupe_prefer_ok and fr.px_scale >= 1.0  # dedupe_prefer_ok: 640 px and up
+    cands = dedupe(measure_many(fr, screen(fr, lines)), prefer_ok)
+    best = best_pair(fr, cands, None)
     good = [m for m in cands if m.ok]
     if best is None and good:
         # partner search: the other border may be short or weak; look near the best one's angle
@@ -160,9 +166,13 @@ def detect_full(fr: Frame, gray: NDArray[np.uint8]) -> tuple[Detection, Measured
         scr = screen(fr, extra)
         direct = [m for m in measure_many(fr, partner_lines(fr, m0, extra, scr))
                   + edge_partners(fr, m0, extra)
-                  if m.support >= p.partner_direct_support_ratio * m0.support]
-        cands = dedupe(cands + measure_many(fr, scr) + direct)
+                  if m.support >= p.partner_direct_support_ratio * m0.support
+                  or (p.colour_partner and m.support >= p.colour_partner_support_ratio
+                      * m0.support and colour_verified(fr, m0, m))]
+        cands = dedupe(cands + measure_many(fr, scr) + direct, prefer_ok)
         best = best_pair(fr, cands, None)
+        if best is None:  # a partner failing a grey per-line test, with the pipe's colour
+            best = colour_partner_pair(fr, cands)
     if best is not None and best[2] >= p.min_confidence:
         m1, m2 = strip_polish(fr, best[0], best[1])
         return make_detection(fr, m1, m2, best[2], "detected", len(lines)), None

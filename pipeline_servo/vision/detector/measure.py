@@ -45,6 +45,10 @@ class Measured:
     grad: float  # median peak |gradient| [DN/px]
     ends: NDArray[np.float64]  # (2, 2) extreme inlier points, undistorted px
     ok: bool
+    partner_ok: bool = False  # passes the per-line tests of a colour-verified partner
+    far_ratio: float = 1.0  # far-window step over the step (min_far_step_ratio)
+    """``partner_ok``: the per-line tests with the ``colour_partner_*`` limits for the step
+    fraction, sharpness and far-window ratio (:func:`~.pairing.colour_partner_pair`)."""
 
 
 def side_windows(p: DetectorParams, sc: float) -> tuple[float, float]:
@@ -258,25 +262,34 @@ def measured_from(fr: Frame, m: dict[str, NDArray[np.float64]]) -> list[Measured
         ends = m["ends"][i]
         sharp = float(m["grad"][i] / max(m["abs_step"][i], 1e-6))
         length = float(np.hypot(*(ends[1] - ends[0])))
-        ok = (
+        base = (
             m["support"][i] >= p.min_support
             and m["abs_step"][i] >= p.min_step_contrast
-            and m["frac"][i] >= p.min_step_fraction
-            and p.min_sharpness <= sharp <= p.max_sharpness
-            and m["far_ratio"][i] >= p.min_far_step_ratio
+            and sharp >= p.min_sharpness
             and length >= p.min_border_length_px
             and not along_image_border(fr.camera, ln, p.border_margin_px)
         )
+        ok = (base and m["frac"][i] >= p.min_step_fraction and sharp <= p.max_sharpness
+              and m["far_ratio"][i] >= p.min_far_step_ratio)
+        partner_ok = (base and m["frac"][i] >= p.colour_partner_min_fraction
+                      and sharp <= p.colour_partner_max_sharpness
+                      and m["far_ratio"][i] >= p.colour_partner_min_far_ratio)
         out.append(Measured(ln, float(m["support"][i]), float(m["step"][i]),
                             float(m["abs_step"][i]), float(m["frac"][i]), sharp,
-                            float(m["grad"][i]), ends, bool(ok)))
+                            float(m["grad"][i]), ends, bool(ok), bool(partner_ok),
+                            float(m["far_ratio"][i])))
     return out
 
 
-def dedupe(cands: list[Measured]) -> list[Measured]:
-    """Drop refined lines that coincide (within 1° and 2 px) with a better-supported one."""
+def dedupe(cands: list[Measured], prefer_ok: bool = False) -> list[Measured]:
+    """Drop refined lines that coincide (within 1° and 2 px) with a better-supported one.
+
+    ``prefer_ok`` (``dedupe_prefer_ok``): of lines with the same support, one that passes
+    the per-line tests comes first (else the first measured).
+    """
     out: list[Measured] = []
-    for m in sorted(cands, key=lambda m: -m.support):
+    key = (lambda m: (-m.support, not m.ok)) if prefer_ok else (lambda m: -m.support)
+    for m in sorted(cands, key=key):
         dup = False
         for k in out:
             da = abs(line_angle(m.line) - line_angle(k.line))

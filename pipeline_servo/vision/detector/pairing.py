@@ -18,6 +18,7 @@ full search a grey pair with the pipe's colour beyond a border is rejected
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from typing import TYPE_CHECKING
 
@@ -355,8 +356,48 @@ def inside_steps(m1: Measured, m2: Measured) -> tuple[float, float]:
     return in1, in2
 
 
+def colour_verified(fr: Frame, m1: Measured, m2: Measured) -> bool:
+    """A grey pair with the pipe's colour between its borders, clearly (``colour_partner``).
+
+    :func:`coloured_pair` and a band at least ``colour_partner_min_colour`` more coloured
+    than the floor beyond both borders (:func:`colour_band_contrast`). ``False`` where
+    :func:`coloured_pair` is.
+    """
+    if not coloured_pair(fr, m1, m2):
+        return False
+    d = colour_band_contrast(fr, m1, m2)
+    return d is not None and d >= fr.params.colour_partner_min_colour
+
+
+def colour_partner_pair(fr: Frame, cands: list[Measured]
+                        ) -> tuple[Measured, Measured, float] | None:
+    """A pair with a colour-verified partner (``colour_partner``), when no pair passed.
+
+    The lines of ``cands`` that fail the per-line tests but pass them with the
+    ``colour_partner_*`` limits (``partner_ok``: step fraction, sharpness, far-window
+    ratio), most supported first: each in turn counts as good and :func:`best_pair` pairs
+    it (only pairs with it, and only :func:`colour_verified` ones; every pair test applies).
+    A close pipe's dark rim, its lit side against a bright floor or bright stones beside it
+    make its border fail those grey tests, which tell a border from a thin line's side;
+    the pipe's colour between the borders tells it from a grout line or a floor edge.
+    Grey channel of colour input, images at least ``pixel_scale_width`` wide, full search.
+    """
+    p = fr.params
+    if not p.colour_partner or fr.polarity or fr.colour is None or fr.px_scale < 1.0:
+        return None
+    relaxed = sorted((m for m in cands if not m.ok and m.partner_ok), key=lambda m: -m.support)
+    for r in relaxed:
+        r_ok = dataclasses.replace(r, ok=True)
+        res = best_pair(fr, [r_ok if m is r else m for m in cands], None, relaxed=r_ok)
+        if res is not None:
+            fr.count("colour_partner")
+            return res
+    return None
+
+
 def best_pair(
-    fr: Frame, cands: list[Measured], track: Track | None, projected: bool = False
+    fr: Frame, cands: list[Measured], track: Track | None, projected: bool = False,
+    relaxed: Measured | None = None,
 ) -> tuple[Measured, Measured, float] | None:
     """The most likely pair of ``cands`` that passes the pair tests: ``(m1, m2, confidence)``.
 
@@ -365,7 +406,8 @@ def best_pair(
     ``track_width_tolerance`` of its width), ``None`` in a full search, which also runs the
     acquisition tests (``band_max_inside_texture``, ``band_max_overshoot_confident``) on
     every pair. ``projected``: a projection-search pair (band tests whatever its confidence,
-    ``proj_max_outer_return``, ``proj_interior_ratio``).
+    ``proj_max_outer_return``, ``proj_interior_ratio``). ``relaxed``: only pairs with this
+    line of ``cands``, and only :func:`colour_verified` ones (:func:`colour_partner_pair`).
     """
     p = fr.params
     good = [m for m in cands if m.ok and not is_thin_line_side(p, m, cands, fr.px_scale)]
@@ -373,6 +415,8 @@ def best_pair(
     for i in range(len(good)):
         for j in range(i + 1, len(good)):
             m1, m2 = good[i], good[j]
+            if relaxed is not None and m1 is not relaxed and m2 is not relaxed:
+                continue
             a1, a2 = line_angle(m1.line), line_angle(m2.line)
             da = abs(a1 - a2)
             da = min(da, math.pi - da)
@@ -417,6 +461,10 @@ def best_pair(
             continue  # one border is a soft shadow or shading edge
         weak, strong = (m1, m2) if m1.abs_step <= m2.abs_step else (m2, m1)
         coloured: bool | None = None  # coloured_pair, computed when a rule needs it
+        if relaxed is not None:
+            if not colour_verified(fr, m1, m2):
+                continue
+            coloured = True
         if (weak.sharpness >= p.thin_partner_sharpness
                 and weak.abs_step < p.thin_partner_step_ratio * strong.abs_step):
             coloured = coloured_pair(fr, m1, m2)

@@ -446,6 +446,57 @@ class DetectorParams:
         "fully in view correct, seed 3 frame 437 and seed 5 frame 336, borders 9-22 px from "
         "the edge, and 33 more pipes partly in view detected, all within 0.6 px; no detection "
         "lost, no false or wrong one more)")
+    colour_partner: bool = _p(
+        True, None, None, "colour input, grey channel, images at least pixel_scale_width "
+        "wide, full search: when one good border alone was found (after the partner search), "
+        "a refined line that fails only the step-fraction, sharpness or far-window test (within "
+        "the colour_partner_* limits; support, step contrast, length and the image-border "
+        "test as for every line) may be its partner when the pair has the pipe's colour "
+        "between its borders (pairing.coloured_pair) and a band colour_partner_min_colour "
+        "more coloured than the floor beyond both borders (pairing.colour_partner_pair); "
+        "every pair test applies. Those three tests tell a border from a thin line's side "
+        "or texture on the grey channel alone; a close pipe's dark rim, its lit side against "
+        "a bright floor or bright stones beside it make its border fail them, and the colour "
+        "tells it from tile grout lines and floor edges. Benchmark 640x480, seeds 1-14, all "
+        "waters, against round 7: the relaxed lines of correct pairs had step fraction "
+        "0.20-0.80, sharpness 0.57-1.86, far-window ratio 0.13-2.2 and band colour contrast "
+        "4.0-113 DN; a tile grout-line pair had far ratio 0.075 at -4 DN. Also lets "
+        "partner_direct keep a line with colour_partner_support_ratio of the good border's "
+        "support when the pair is so coloured. False = off")
+    colour_partner_min_fraction: float = _p(
+        0.15, 0.0, 1.0, "see colour_partner: the step fraction (min_step_fraction for other "
+        "lines) a colour-verified partner needs: bright stones or growth beside a border "
+        "widen the profile's range (correct partners 0.20 and up)")
+    colour_partner_max_sharpness: float = _p(
+        2.0, 0.0, 10.0, "see colour_partner: the sharpness (max_sharpness for other lines) "
+        "a colour-verified partner may have [1/px]: a pipe's dark rim makes its border "
+        "sharp for its side-window step (correct partners up to 1.86; the sides of tile "
+        "grout lines 1.9-4)")
+    colour_partner_min_far_ratio: float = _p(
+        0.1, 0.0, 10.0, "see colour_partner: the far-window step ratio (min_far_step_ratio "
+        "for other lines) a colour-verified partner needs: the lit pipe 12-20 px inside a "
+        "border can be as bright as the floor beyond (correct partners 0.13 and up; a tile "
+        "grout line's side 0.075)")
+    colour_partner_min_colour: float = _p(
+        5.0, -255.0, 255.0, "see colour_partner: the band of a pair with a colour-verified "
+        "partner must be this much more coloured than the floor beyond both borders [DN, "
+        "colour_polarity sign, pairing.colour_band_contrast] (correct pairs 4.0 (murky) and "
+        "8.8-113 DN in clear and moderate water, a tile grout-line pair -4 DN)")
+    colour_partner_support_ratio: float = _p(
+        0.5, 0.0, 1.0, "see colour_partner and partner_direct: a partner_direct line under "
+        "partner_direct_support_ratio of the good border's support is kept with this ratio "
+        "when the pair is colour-verified (colour_partner): the far end of a close pipe's "
+        "border in the light cone's shade loses stations (correct partners at 0.67-0.68 of "
+        "the good border's support)")
+    dedupe_prefer_ok: bool = _p(
+        True, None, None, "two refined lines that coincide (within 1 degree and 2 px: two "
+        "Hough lines refined onto one border) with the same support: the one that passes "
+        "the per-line tests is kept (measure.dedupe). Their test values differ by the "
+        "stations' positions along the line (seed 7 frame 495: sharpness 1.53 and 1.09, "
+        "support 0.97 both); before, the first measured was kept and the border could not "
+        "pair. Images at least pixel_scale_width wide: at 320x240 (seeds 1-14) it gave 2 "
+        "more correct detections and 1 wrong one less but 1 new wrong one (seed 3 frame 394, "
+        "a pipe partly in view, 5.7 px off). False = off")
     min_confidence: float = _p(0.5, 0.0, 1.0, "below this: no pipeline")
     strip_polish: bool = _p(
         True, None, None, "the two borders of a full-search pair are re-located on strip "
