@@ -1405,3 +1405,14 @@ def test_a_colour_verified_direct_partner_may_be_shorter():
     frames = _bench_frames((309,), CAM, seed=8)
     assert frames[0].truth.fully_in_view
     _assert_found_only_with_defaults(frames, CAM, {"colour_partner_support_ratio": 1.0})
+
+
+def test_a_colour_verified_partner_runs_as_long_as_the_border():
+    # gravel, clear water, pipe partly in view in the image's corner at 1.4 m (benchmark seed
+    # 8, 640x480, frame 590): growth along the lower border; the line along the coating's edge
+    # inside it (5-9 px off) fails the sharpness test (1.36) and its band is the pipe's colour,
+    # but it has 0.53 of the other border's support: a colour-verified partner needs
+    # partner_direct_support_ratio of it too, as a direct partner line (wrong without)
+    frames = _bench_frames((590,), CAM, seed=8)
+    assert frames[0].truth.in_view
+    _assert_no_wrong_but_without(frames, CAM, {"partner_direct_support_ratio": 0.5}, 1)

@@ -114,8 +114,9 @@ keeps Canny + ``cv2.HoughLines`` at its heart and adds what makes it reliable:
    refined line that fails only the step-fraction, sharpness or far-window test, within the
    ``colour_partner_*`` limits, may be the partner of a pair with the pipe's colour between
    its borders (``colour_partner``, :func:`~.pairing.colour_partner_pair`: ``coloured_pair``
-   and a band ``colour_partner_min_colour`` more coloured than the floor beyond both; every
-   pair test applies): a close pipe's dark rim, its lit side against a bright floor or
+   and a band ``colour_partner_min_colour`` more coloured than the floor beyond both; the
+   line with ``partner_direct_support_ratio`` of the other border's support; every pair test
+   applies): a close pipe's dark rim, its lit side against a bright floor or
    bright stones beside it make its border look like a thin line's side on the grey channel
    alone; and a direct partner line so coloured needs only ``colour_partner_support_ratio``
    of the border's support. (Two refinements of one border with the same support: the one

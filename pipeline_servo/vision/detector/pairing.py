@@ -376,7 +376,8 @@ def colour_partner_pair(fr: Frame, cands: list[Measured]
     The lines of ``cands`` that fail the per-line tests but pass them with the
     ``colour_partner_*`` limits (``partner_ok``: step fraction, sharpness, far-window
     ratio), most supported first: each in turn counts as good and :func:`best_pair` pairs
-    it (only pairs with it, and only :func:`colour_verified` ones; every pair test applies).
+    it (only pairs with it, only :func:`colour_verified` ones, and only with a border of at
+    most its support over ``partner_direct_support_ratio``; every pair test applies).
     A close pipe's dark rim, its lit side against a bright floor or bright stones beside it
     make its border fail those grey tests, which tell a border from a thin line's side;
     the pipe's colour between the borders tells it from a grout line or a floor edge.
@@ -407,7 +408,9 @@ def best_pair(
     acquisition tests (``band_max_inside_texture``, ``band_max_overshoot_confident``) on
     every pair. ``projected``: a projection-search pair (band tests whatever its confidence,
     ``proj_max_outer_return``, ``proj_interior_ratio``). ``relaxed``: only pairs with this
-    line of ``cands``, and only :func:`colour_verified` ones (:func:`colour_partner_pair`).
+    line of ``cands``, only :func:`colour_verified` ones, and only when it has
+    ``partner_direct_support_ratio`` of the other border's support
+    (:func:`colour_partner_pair`).
     """
     p = fr.params
     good = [m for m in cands if m.ok and not is_thin_line_side(p, m, cands, fr.px_scale)]
@@ -462,6 +465,9 @@ def best_pair(
         weak, strong = (m1, m2) if m1.abs_step <= m2.abs_step else (m2, m1)
         coloured: bool | None = None  # coloured_pair, computed when a rule needs it
         if relaxed is not None:
+            other = m2 if m1 is relaxed else m1
+            if relaxed.support < p.partner_direct_support_ratio * other.support:
+                continue  # both borders of a pipe in view run the same length
             if not colour_verified(fr, m1, m2):
                 continue
             coloured = True

@@ -453,35 +453,43 @@ class DetectorParams:
         "the colour_partner_* limits; support, step contrast, length and the image-border "
         "test as for every line) may be its partner when the pair has the pipe's colour "
         "between its borders (pairing.coloured_pair) and a band colour_partner_min_colour "
-        "more coloured than the floor beyond both borders (pairing.colour_partner_pair); "
-        "every pair test applies. Those three tests tell a border from a thin line's side "
+        "more coloured than the floor beyond both borders, and the line has "
+        "partner_direct_support_ratio of the other border's support (both borders of a pipe "
+        "in view run the same length; pairing.colour_partner_pair); every pair test applies. "
+        "Those three tests tell a border from a thin line's side "
         "or texture on the grey channel alone; a close pipe's dark rim, its lit side against "
         "a bright floor or bright stones beside it make its border fail them, and the colour "
         "tells it from tile grout lines and floor edges. Benchmark 640x480, seeds 1-14, all "
-        "waters, against round 7: the relaxed lines of correct pairs had step fraction "
-        "0.20-0.80, sharpness 0.57-1.86, far-window ratio 0.13-2.2 and band colour contrast "
-        "4.0-113 DN; a tile grout-line pair had far ratio 0.075 at -4 DN. Also lets "
+        "waters: the 29 pairs it made (all correct) had relaxed lines of step fraction "
+        "0.21-0.86, sharpness 0.57-1.88, far-window ratio 0.107-2.57, 0.70-1.0 of the other "
+        "border's support and band colour contrasts of 17-113 DN; a tile grout-line pair had "
+        "far ratio 0.075 at -4 DN (seed 7 frame 684), a line along growth inside a pipe "
+        "partly in view 0.53 of the other border's support (seed 8 frame 590, 5-9 px off). "
+        "With the limits below: 9 more correct detections (7 in clear or moderate water), 3 "
+        "wrong ones fewer, none lost, none added; 320x240 unchanged. Also lets "
         "partner_direct keep a line with colour_partner_support_ratio of the good border's "
         "support when the pair is so coloured. False = off")
     colour_partner_min_fraction: float = _p(
         0.15, 0.0, 1.0, "see colour_partner: the step fraction (min_step_fraction for other "
         "lines) a colour-verified partner needs: bright stones or growth beside a border "
-        "widen the profile's range (correct partners 0.20 and up)")
+        "widen the profile's range (correct partners 0.21 and up)")
     colour_partner_max_sharpness: float = _p(
         2.0, 0.0, 10.0, "see colour_partner: the sharpness (max_sharpness for other lines) "
         "a colour-verified partner may have [1/px]: a pipe's dark rim makes its border "
-        "sharp for its side-window step (correct partners up to 1.86; the sides of tile "
-        "grout lines 1.9-4)")
+        "sharp for its side-window step (correct partners up to 1.88; the sides of tile "
+        "grout lines beside the pipe 1.9-4)")
     colour_partner_min_far_ratio: float = _p(
         0.1, 0.0, 10.0, "see colour_partner: the far-window step ratio (min_far_step_ratio "
         "for other lines) a colour-verified partner needs: the lit pipe 12-20 px inside a "
-        "border can be as bright as the floor beyond (correct partners 0.13 and up; a tile "
-        "grout line's side 0.075)")
+        "border can be as bright as the floor beyond (correct partners 0.107 and up; a tile "
+        "grout line's side 0.075: a thin margin, colour_partner_min_colour rejects that "
+        "pair too)")
     colour_partner_min_colour: float = _p(
         5.0, -255.0, 255.0, "see colour_partner: the band of a pair with a colour-verified "
         "partner must be this much more coloured than the floor beyond both borders [DN, "
-        "colour_polarity sign, pairing.colour_band_contrast] (correct pairs 4.0 (murky) and "
-        "8.8-113 DN in clear and moderate water, a tile grout-line pair -4 DN)")
+        "colour_polarity sign, pairing.colour_band_contrast] (correct pairs 17-113 DN, a tile "
+        "grout-line pair -4 DN; coloured_pair alone admits -10 DN. With no limit, two murky "
+        "pipes at 1.0 and 4.0 DN were found too)")
     colour_partner_support_ratio: float = _p(
         0.5, 0.0, 1.0, "see colour_partner and partner_direct: a partner_direct line under "
         "partner_direct_support_ratio of the good border's support is kept with this ratio "
