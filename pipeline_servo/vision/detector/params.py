@@ -460,7 +460,7 @@ class DetectorParams:
         "or texture on the grey channel alone; a close pipe's dark rim, its lit side against "
         "a bright floor or bright stones beside it make its border fail them, and the colour "
         "tells it from tile grout lines and floor edges. Benchmark 640x480, seeds 1-14, all "
-        "waters: the 29 pairs it made (all correct) had relaxed lines of step fraction "
+        "waters: the 28 pairs it made (all correct) had relaxed lines of step fraction "
         "0.21-0.86, sharpness 0.57-1.88, far-window ratio 0.107-2.57, 0.70-1.0 of the other "
         "border's support and band colour contrasts of 17-113 DN; a tile grout-line pair had "
         "far ratio 0.075 at -4 DN (seed 7 frame 684), a line along growth inside a pipe "
