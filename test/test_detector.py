@@ -907,19 +907,33 @@ def test_strip_polish_takes_the_stronger_step_at_a_slightly_lower_support():
 
 
 def test_segment_polish_relocates_borders_along_growth_and_field_joints():
-    # close and mid-range pipes (benchmark frames, 640x480, moderate water: gravel 0.84 m
-    # seed 1, sand 0.84-0.92 m seeds 9, 10, 13, the last partly in view): bright green
+    # close and mid-range pipes (benchmark frames, 640x480, moderate water: sand 0.84-0.92 m
+    # seeds 9, 10, 13, the last partly in view; seed 1 frame 666, which colour_partner also
+    # fixes, is in test_either_round_8_rule_fixes_a_border_beside_growth): bright green
     # growth patches or a light field joint touch one border's silhouette over part of its
     # length, where the floor-to-pipe step has the other sign; the stations followed the
     # growth's inner edge and strip_polish's signed projection averaged the step to about
     # zero there, so the border was refined 1.1-2.3 deg tilted, 4.6-8.9 px off (wrong
     # detections). The strip projection cut into segments, each step of its own sign, finds
     # the silhouette (then within 0.1-0.9 px)
-    frames = (_bench_frames((666,), CAM, seed=1) + _bench_frames((322,), CAM, seed=9)
-              + _bench_frames((178,), CAM, seed=10) + _bench_frames((495,), CAM, seed=13))
-    assert [res.truth.fully_in_view for res in frames] == [True, True, True, False]
+    frames = (_bench_frames((322,), CAM, seed=9) + _bench_frames((178,), CAM, seed=10)
+              + _bench_frames((495,), CAM, seed=13))
+    assert [res.truth.fully_in_view for res in frames] == [True, True, False]
     _assert_found_only_with_defaults(frames, CAM, {"segment_polish": 0})
-    assert _wrong_detections(frames, CAM, {"segment_polish": 0}) == 4  # the test can fail
+    assert _wrong_detections(frames, CAM, {"segment_polish": 0}) == 3  # the test can fail
+
+
+def test_either_round_8_rule_fixes_a_border_beside_growth():
+    # seed 1 frame 666 (gravel, moderate water, 0.84 m, 640x480): the border along growth
+    # was refined 8.9 px off (a wrong detection). colour_partner pairs the true partner,
+    # which failed a grey per-line test (within 0.1 px), and segment_polish alone
+    # re-locates the wrong border (within 1.8 px): correct with either, wrong without both
+    frames = _bench_frames((666,), CAM, seed=1)
+    assert frames[0].truth.fully_in_view
+    for off in ({"segment_polish": 0}, {"colour_partner": False}):
+        assert _wrong_detections(frames, CAM, off) == 0, off
+    _assert_found_only_with_defaults(frames, CAM, {"segment_polish": 0, "colour_partner": False})
+    assert _wrong_detections(frames, CAM, {"segment_polish": 0, "colour_partner": False}) == 1
 
 
 def test_segment_polish_keeps_a_border_its_stations_do_not_confirm():
@@ -928,10 +942,13 @@ def test_segment_polish_keeps_a_border_its_stations_do_not_confirm():
     # span, across an image corner); its segments are short, and the best segmented
     # projection follows the soft shading of the pipe's lit side beside it (ratio 1.14-1.26).
     # Measured, that line turns 1.3-1.6 deg away from the projection's (the re-located
-    # borders of pipes fully in view: 0.1-0.6 deg) and would lie 7.7-8.7 px off
+    # borders of pipes fully in view: 0.1-0.6 deg) and would lie 7.7-8.7 px off. (Seed 10's
+    # pair comes from the colour fallback with colour_partner off, as before round 8; with it
+    # on, from a colour-verified grey pair whose borders segment_polish leaves in place.)
     frames = _bench_frames((914,), CAM, seed=7) + _bench_frames((266,), CAM, seed=10)
     assert all(res.truth.in_view and not res.truth.fully_in_view for res in frames)
-    _assert_no_wrong_but_without(frames, CAM, {"segment_polish_max_turn_deg": 90.0}, 2)
+    _assert_no_wrong_but_without(frames, CAM, {"segment_polish_max_turn_deg": 90.0,
+                                                "colour_partner": False}, 2)
 
 
 def test_projection_borders_keep_the_strip_line_when_it_is_better_supported():
@@ -1391,14 +1408,15 @@ def test_a_line_along_growth_inside_the_pipe_is_not_kept_by_its_step_runs():
     _assert_no_wrong_but_without(frames, CAM, {"grey_step_runs_min_colour": -255.0}, 1)
 
 
-@pytest.mark.parametrize("seed, ks", [(1, (666,)), (9, (936,)), (10, (734,)), (12, (936,))])
+@pytest.mark.parametrize("seed, ks", [(9, (936,)), (10, (734,)), (12, (936,))])
 def test_a_colour_verified_partner_may_fail_a_grey_per_line_test(seed, ks):
     # gravel and tiles, clear and moderately turbid water, close pipes fully in view at
-    # 0.8-1.1 m (benchmark seeds 1, 9, 10 and 12, 640x480): the other border was refined
-    # within 0.3 px but failed one grey per-line test: the far-window step (the lit pipe
-    # 12-20 px inside as bright as the floor beyond: ratio 0.13-0.20), or the sharpness and
-    # step fraction (the dark rim: 1.27-1.86 and 0.25-0.27), so one border was found (seed
-    # 1: a wrong pair from the colour fallback instead). The band between the two has the
+    # 0.8-1.1 m (benchmark seeds 9, 10 and 12, 640x480; seed 1 frame 666, which
+    # segment_polish also fixes: test_either_round_8_rule_fixes_a_border_beside_growth): the
+    # other border was refined within 0.3 px but failed one grey per-line test: the
+    # far-window step (the lit pipe 12-20 px inside as bright as the floor beyond: ratio
+    # 0.13-0.20), or the sharpness and step fraction (the dark rim: 1.27-1.86 and
+    # 0.25-0.27), so one border was found. The band between the two has the
     # pipe's colour (colour steps into it along both borders, 34-113 DN more coloured than
     # the floor beyond): colour_partner pairs it
     frames = _bench_frames(ks, CAM, seed=seed)
