@@ -13,9 +13,11 @@ projections cut into segments, each of its own sign (:func:`segment_refine`);
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import cv2
 import numpy as np
+from numpy.typing import NDArray
 
 from pipeline_servo.vision.camera import CameraModel
 from pipeline_servo.vision.detector.frame import Frame
@@ -121,78 +123,33 @@ def segment_polish(fr: Frame, m1: Measured, m2: Measured) -> tuple[Measured, Mea
     return out[0], out[1]
 
 
-def strip_refine(fr: Frame, ln: Line, sign: float, level_scale: float,
-                 angle_deg: float | None = None) -> Line | None:
-    """Refine a coarse border by projections of a strip along it (full resolution).
+@dataclass(frozen=True)
+class _Strip:
+    """Samples of a strip along a line (:func:`_strip`), rotated and shifted.
 
-    The line is rotated about its chord's midpoint by ``±proj_angle_step_deg`` (or
-    ``±angle_deg``) in steps of ``proj_refine_angle_deg`` and shifted by ``±2`` level px
-    (``±2 level_scale`` full-resolution px); for each rotation the strip
-    is averaged along the line and the step filter (half-width ``proj_refine_step_px``)
-    applied across it; the largest step of the expected sign ``sign`` (along the normal),
-    refined by parabolas in offset and angle, gives the line. A blurred, noisy border
-    is located by its projection to a fraction of a pixel, and its angle to a fraction
-    of a degree, where edge points of single profiles scatter over pixels.
+    ``v[a, o, t]``: the channel at rotation ``dd[a]`` [rad] about the chord's midpoint
+    ``mid`` (undistorted px), offset ``offs[o]`` [px] along the rotated normal and
+    position ``t`` along the line (NaN outside the image); ``inside[a, t]``: the whole
+    strip across lies in the image there; ``a0``: the input line's normal angle [rad];
+    ``h``: the step filter's half-width [px].
     """
-    p = fr.params
-    seg = chord(fr.camera, ln, margin=0.0)
-    if seg is None:
-        return None
-    mid = seg.mean(axis=0)
-    half_len = 0.5 * float(np.hypot(*(seg[1] - seg[0])))
-    h = max(1, round(p.proj_refine_step_px * fr.px_scale))
-    R = math.ceil(2.0 * level_scale) + h
-    offs = np.arange(-R, R + 1, dtype=float)
-    t = np.arange(-half_len, half_len + 1e-9, max(1.0, 2.0 * fr.px_scale))
-    span = p.proj_angle_step_deg if angle_deg is None else angle_deg
-    n_d = max(1, round(span / p.proj_refine_angle_deg))
-    dd = np.radians(p.proj_refine_angle_deg) * np.arange(-n_d, n_d + 1)
-    a0 = math.atan2(ln[1], ln[0])
-    nrm = np.stack([np.cos(a0 + dd), np.sin(a0 + dd)], axis=1)  # (A, 2)
-    wdir = np.stack([-nrm[:, 1], nrm[:, 0]], axis=1)
-    pts = (mid[None, None, None, :] + offs[None, :, None, None] * nrm[:, None, None, :]
-           + t[None, None, :, None] * wdir[:, None, None, :])  # (A, O, T, 2)
-    Pi = to_image_px(fr.camera, fr.distorted, pts).astype(np.float32).reshape(len(dd), -1, 2)
-    v = cv2.remap(fr.image_f, Pi, None, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
-                  borderValue=float("nan")).reshape(len(dd), offs.size, t.size)
-    inside = np.isfinite(v).all(axis=1)  # (A, T): whole strip across in the image
-    n_in = inside.sum(axis=1)
-    if int(n_in.min()) < 8:
-        return None
-    prof = np.where(inside[:, None, :], v, 0.0).sum(axis=2) / n_in[:, None]  # (A, O)
-    c = np.concatenate([np.zeros((len(dd), 1)), np.cumsum(prof, axis=1)], axis=1)
-    k = np.arange(h, offs.size - h + 1)  # step between samples k − 1 and k
-    S = sign * (c[:, k + h] - 2.0 * c[:, k] + c[:, k - h]) / h
-    ia, ik = np.unravel_index(int(np.argmax(S)), S.shape)
-    if S[ia, ik] <= 0:
-        return None
 
-    def vertex(y0: float, y1: float, y2: float) -> float:
-        den = y0 - 2.0 * y1 + y2
-        return float(np.clip(0.5 * (y0 - y2) / den, -0.5, 0.5)) if den < -1e-12 else 0.0
-
-    do = vertex(S[ia, ik - 1], S[ia, ik], S[ia, ik + 1]) if 0 < ik < S.shape[1] - 1 else 0.0
-    da = vertex(S[ia - 1, ik], S[ia, ik], S[ia + 1, ik]) if 0 < ia < len(dd) - 1 else 0.0
-    o = offs[k[ik]] - 0.5 + do
-    ang = a0 + dd[ia] + da * (dd[1] - dd[0] if len(dd) > 1 else 0.0)
-    n = np.array([math.cos(ang), math.sin(ang)])
-    return np.array([n[0], n[1], -float(n @ (mid + o * np.array([math.cos(a0 + dd[ia]),
-                                                                  math.sin(a0 + dd[ia])])))])
+    v: NDArray[np.float64]
+    inside: NDArray[np.bool_]
+    offs: NDArray[np.float64]
+    dd: NDArray[np.float64]
+    mid: NDArray[np.float64]
+    a0: float
+    h: int
 
 
-def segment_refine(fr: Frame, ln: Line, shift_px: float, angle_deg: float, n_seg: int
-                   ) -> tuple[Line, float, float] | None:
-    """Re-locate a border on strip projections per segment, of either sign (``segment_polish``).
+def _strip(fr: Frame, ln: Line, shift_px: float, angle_deg: float) -> _Strip | None:
+    """The strip along ``ln`` for shifts ``±shift_px`` and rotations ``±angle_deg``.
 
-    As :func:`strip_refine` (rotations about the chord's midpoint within ``±angle_deg`` in
-    steps of ``proj_refine_angle_deg``, shifts within ``±shift_px``, step filter of
-    half-width ``proj_refine_step_px``), but the strip is cut into ``n_seg`` segments along
-    the line, each projected on its own, and the score of a line is the length-weighted
-    mean of the segments' ``|step|``: ``S(φ, ρ) = Σ_j n_j |S_j(φ, ρ)| / Σ_j n_j`` [DN].
-    Where growth patches or a light field joint touch the silhouette the floor-to-pipe
-    step changes its sign along the border, and a signed projection along the whole
-    border averages it to about zero there. Returns the line, its score and the score of
-    the input line (rotation 0, shift 0), or None.
+    Rotations in steps of ``proj_refine_angle_deg`` (at least one each way), offsets every
+    1 px over ``±(⌈shift_px⌉ + h)`` with ``h`` the step filter's half-width
+    ``proj_refine_step_px`` (scaled), samples along the chord every ``max(1, 2 px_scale)``
+    px. ``None`` when the line does not cross the image.
     """
     p = fr.params
     seg = chord(fr.camera, ln, margin=0.0)
@@ -215,38 +172,106 @@ def segment_refine(fr: Frame, ln: Line, shift_px: float, angle_deg: float, n_seg
     v = cv2.remap(fr.image_f, Pi, None, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
                   borderValue=float("nan")).reshape(len(dd), offs.size, t.size)
     inside = np.isfinite(v).all(axis=1)  # (A, T): whole strip across in the image
-    vz = np.where(inside[:, None, :], v, 0.0)
-    edges_t = np.linspace(0, t.size, n_seg + 1).round().astype(int)
-    k = np.arange(h, offs.size - h + 1)  # step between samples k − 1 and k
-    num = np.zeros((len(dd), k.size))
-    den = np.zeros((len(dd), 1))
+    return _Strip(v, inside, offs, dd, mid, a0, h)
+
+
+def _step_filter(prof: NDArray[np.float64], h: int) -> NDArray[np.float64]:
+    """Step of each profile ``prof[a, o]`` between samples ``k − 1`` and ``k``.
+
+    ``(Σ_{k..k+h−1} − Σ_{k−h..k−1}) / h`` for ``k = h … O − h``: the mean of the ``h``
+    samples after minus the mean of the ``h`` before.
+    """
+    c = np.concatenate([np.zeros((prof.shape[0], 1)), np.cumsum(prof, axis=1)], axis=1)
+    k = np.arange(h, prof.shape[1] - h + 1)
+    return (c[:, k + h] - 2.0 * c[:, k] + c[:, k - h]) / h
+
+
+def _peak_line(st: _Strip, S: NDArray[np.float64]) -> tuple[Line, float]:
+    """The line at the maximum of the score ``S[a, k]`` (:func:`_step_filter`'s layout).
+
+    Refined by parabolas through the neighbours in offset and in angle; returns the line
+    and the maximum.
+    """
+    ia, ik = np.unravel_index(int(np.argmax(S)), S.shape)
+
+    def vertex(y0: float, y1: float, y2: float) -> float:
+        den = y0 - 2.0 * y1 + y2
+        return float(np.clip(0.5 * (y0 - y2) / den, -0.5, 0.5)) if den < -1e-12 else 0.0
+
+    dd = st.dd
+    do = vertex(S[ia, ik - 1], S[ia, ik], S[ia, ik + 1]) if 0 < ik < S.shape[1] - 1 else 0.0
+    da = vertex(S[ia - 1, ik], S[ia, ik], S[ia + 1, ik]) if 0 < ia < len(dd) - 1 else 0.0
+    o = st.offs[ik + st.h] - 0.5 + do
+    ang = st.a0 + dd[ia] + da * (dd[1] - dd[0] if len(dd) > 1 else 0.0)
+    n = np.array([math.cos(ang), math.sin(ang)])
+    n_rot = np.array([math.cos(st.a0 + dd[ia]), math.sin(st.a0 + dd[ia])])
+    return np.array([n[0], n[1], -float(n @ (st.mid + o * n_rot))]), float(S[ia, ik])
+
+
+def strip_refine(fr: Frame, ln: Line, sign: float, level_scale: float,
+                 angle_deg: float | None = None) -> Line | None:
+    """Refine a coarse border by projections of a strip along it (full resolution).
+
+    The line is rotated about its chord's midpoint by ``±proj_angle_step_deg`` (or
+    ``±angle_deg``) in steps of ``proj_refine_angle_deg`` and shifted by ``±2`` level px
+    (``±2 level_scale`` full-resolution px); for each rotation the strip
+    is averaged along the line and the step filter (half-width ``proj_refine_step_px``)
+    applied across it; the largest step of the expected sign ``sign`` (along the normal),
+    refined by parabolas in offset and angle, gives the line. A blurred, noisy border
+    is located by its projection to a fraction of a pixel, and its angle to a fraction
+    of a degree, where edge points of single profiles scatter over pixels.
+    """
+    p = fr.params
+    span = p.proj_angle_step_deg if angle_deg is None else angle_deg
+    st = _strip(fr, ln, 2.0 * level_scale, span)
+    if st is None:
+        return None
+    n_in = st.inside.sum(axis=1)
+    if int(n_in.min()) < 8:
+        return None
+    prof = np.where(st.inside[:, None, :], st.v, 0.0).sum(axis=2) / n_in[:, None]  # (A, O)
+    line, peak = _peak_line(st, sign * _step_filter(prof, st.h))
+    return line if peak > 0 else None
+
+
+def segment_refine(fr: Frame, ln: Line, shift_px: float, angle_deg: float, n_seg: int
+                   ) -> tuple[Line, float, float] | None:
+    """Re-locate a border on strip projections per segment, of either sign (``segment_polish``).
+
+    As :func:`strip_refine` (rotations about the chord's midpoint within ``±angle_deg`` in
+    steps of ``proj_refine_angle_deg``, shifts within ``±shift_px``, step filter of
+    half-width ``proj_refine_step_px``), but the strip is cut into ``n_seg`` segments along
+    the line, each projected on its own, and the score of a line is the length-weighted
+    mean of the segments' ``|step|``: ``S(φ, ρ) = Σ_j n_j |S_j(φ, ρ)| / Σ_j n_j`` [DN].
+    Where growth patches or a light field joint touch the silhouette the floor-to-pipe
+    step changes its sign along the border, and a signed projection along the whole
+    border averages it to about zero there. Returns the line, its score and the score of
+    the input line (rotation 0, shift 0), or None.
+    """
+    st = _strip(fr, ln, shift_px, angle_deg)
+    if st is None:
+        return None
+    vz = np.where(st.inside[:, None, :], st.v, 0.0)
+    n_a, n_t = st.inside.shape
+    edges_t = np.linspace(0, n_t, n_seg + 1).round().astype(int)
+    num = np.zeros((n_a, st.offs.size - 2 * st.h + 1))
+    den = np.zeros((n_a, 1))
     for j in range(n_seg):
         sl = slice(edges_t[j], edges_t[j + 1])
-        n_j = inside[:, sl].sum(axis=1)[:, None].astype(float)  # (A, 1)
+        n_j = st.inside[:, sl].sum(axis=1)[:, None].astype(float)  # (A, 1)
         prof = vz[:, :, sl].sum(axis=2) / np.maximum(n_j, 1.0)  # (A, O)
-        c = np.concatenate([np.zeros((len(dd), 1)), np.cumsum(prof, axis=1)], axis=1)
-        S = np.abs(c[:, k + h] - 2.0 * c[:, k] + c[:, k - h]) / h
+        S_j = np.abs(_step_filter(prof, st.h))
         ok = n_j >= 8
-        num += np.where(ok, n_j * S, 0.0)
+        num += np.where(ok, n_j * S_j, 0.0)
         den += np.where(ok, n_j, 0.0)
     if float(den.min()) < 8:
         return None
     S = num / den
-    ia, ik = np.unravel_index(int(np.argmax(S)), S.shape)
-    s_in = float(S[n_d, R - h:R - h + 2].max())  # steps at offsets ∓0.5: the input line
-
-    def vertex(y0: float, y1: float, y2: float) -> float:
-        den_ = y0 - 2.0 * y1 + y2
-        return float(np.clip(0.5 * (y0 - y2) / den_, -0.5, 0.5)) if den_ < -1e-12 else 0.0
-
-    do = vertex(S[ia, ik - 1], S[ia, ik], S[ia, ik + 1]) if 0 < ik < S.shape[1] - 1 else 0.0
-    da = vertex(S[ia - 1, ik], S[ia, ik], S[ia + 1, ik]) if 0 < ia < len(dd) - 1 else 0.0
-    o = offs[k[ik]] - 0.5 + do
-    ang = a0 + dd[ia] + da * (dd[1] - dd[0] if len(dd) > 1 else 0.0)
-    n = np.array([math.cos(ang), math.sin(ang)])
-    out = np.array([n[0], n[1], -float(n @ (mid + o * np.array([math.cos(a0 + dd[ia]),
-                                                                 math.sin(a0 + dd[ia])])))])
-    return out, float(S[ia, ik]), s_in
+    R = (st.offs.size - 1) // 2
+    n_d = (st.dd.size - 1) // 2
+    s_in = float(S[n_d, R - st.h:R - st.h + 2].max())  # steps at offsets ∓0.5: the input line
+    line, peak = _peak_line(st, S)
+    return line, peak, s_in
 
 
 def make_detection(fr: Frame, m1: Measured, m2: Measured, conf: float, status: str,
