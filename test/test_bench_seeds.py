@@ -86,6 +86,11 @@ def test_a_small_run_writes_per_seed_and_pooled_tables(tmp_path):
                   "--out", str(tmp_path)])
     assert rc == 0
     res = json.loads((tmp_path / "bench_seeds.json").read_text())
+    # the same counts from two worker processes
+    assert bs.main(["--seeds", "1-2", "--frames", "12", "--sizes", "320x240", "--jobs", "2",
+                    "--out", str(tmp_path / "par")]) == 0
+    par = json.loads((tmp_path / "par" / "bench_seeds.json").read_text())
+    assert json.dumps(par["sizes"]) == json.dumps(res["sizes"])  # NaN-safe
     block = res["sizes"]["320x240"]
     assert sorted(block["seeds"]) == ["1", "2"]
     per = list(block["seeds"].values())
