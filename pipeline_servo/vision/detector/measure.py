@@ -45,10 +45,10 @@ class Measured:
     grad: float  # median peak |gradient| [DN/px]
     ends: NDArray[np.float64]  # (2, 2) extreme inlier points, undistorted px
     ok: bool
-    partner_ok: bool = False  # passes the per-line tests of a colour-verified partner
-    far_ratio: float = 1.0  # far-window step over the step (min_far_step_ratio)
-    """``partner_ok``: the per-line tests with the ``colour_partner_*`` limits for the step
-    fraction, sharpness and far-window ratio (:func:`~.pairing.colour_partner_pair`)."""
+    partner_ok: bool = False
+    """The per-line tests with the ``colour_partner_*`` limits for the step fraction,
+    sharpness and far-window ratio (a colour-verified partner,
+    :func:`~.pairing.colour_partner_pair`)."""
 
 
 def side_windows(p: DetectorParams, sc: float) -> tuple[float, float]:
@@ -276,8 +276,7 @@ def measured_from(fr: Frame, m: dict[str, NDArray[np.float64]]) -> list[Measured
                       and m["far_ratio"][i] >= p.colour_partner_min_far_ratio)
         out.append(Measured(ln, float(m["support"][i]), float(m["step"][i]),
                             float(m["abs_step"][i]), float(m["frac"][i]), sharp,
-                            float(m["grad"][i]), ends, bool(ok), bool(partner_ok),
-                            float(m["far_ratio"][i])))
+                            float(m["grad"][i]), ends, bool(ok), bool(partner_ok)))
     return out
 
 
