@@ -624,9 +624,11 @@ def test_projection_pairs_need_only_a_weak_interior_contrast():
     # channel's interior test (0.8 of the border steps) rejected these correct projection pairs
     frames = _bench_frames((219, 483, 647, 671, 896, 1416), CAM)
     assert all(res.truth.fully_in_view for res in frames)
+    # (colour_interior_along off for "old": with it the colour search finds frame 647's pipe)
     found = {name: _correct_detections(frames, kw, name)
              for name, kw in (("new", {}), ("old", {"proj_interior_ratio": 0.8,
-                                                    "proj_interior_across": False}))}
+                                                    "proj_interior_across": False,
+                                                    "colour_interior_along": 0.5}))}
     assert found["new"] >= 5 and found["old"] <= 1, found  # the test can fail
 
 
@@ -670,10 +672,12 @@ def test_a_strong_projection_border_must_be_found_along_the_whole_line():
     frames = _bench_frames((285, 685, 1317), CAM, seed=2) + _bench_frames((1395,), CAM, seed=4)
     assert all(res.truth.in_view for res in frames)
     # (flattening the light cone's shading finds frame 1395's pipe, and so does the Canny/Hough
-    # search when a shorter shadow edge is no thin-line twin: both off for "old", as before)
+    # search when a shorter shadow edge is no thin-line twin: both off for "old", as before;
+    # so is colour_interior_along, with which the colour search finds frame 1395's pipe)
     _assert_no_wrong_but_without(frames, CAM, {"proj_strong_step": 255.0,
                                                "proj_flatten_px": 0.0,
-                                               "thin_line_twin_support_ratio": 0.0}, 4)
+                                               "thin_line_twin_support_ratio": 0.0,
+                                               "colour_interior_along": 0.5}, 4)
 
 
 def test_projection_noise_is_the_floors_not_the_light_cones():
@@ -1271,9 +1275,11 @@ def test_a_shorter_edge_beside_a_border_is_no_thin_line_twin(seed, ks):
     # a thin line's side, and the pipe was lost or paired wrongly (correct before: 0 of 3)
     frames = _bench_frames(ks, CAM, seed=seed)
     assert all(res.truth.fully_in_view for res in frames)
-    # (the projection search on the flattened image finds frame 1395's pipe too: off for "old")
+    # (the projection search on the flattened image finds frame 1395's pipe too, and so does
+    # the colour search with colour_interior_along: both off for "old")
     _assert_found_only_with_defaults(frames, CAM, {"thin_line_twin_support_ratio": 0.0,
-                                                   "proj_flatten_px": 0.0})
+                                                   "proj_flatten_px": 0.0,
+                                                   "colour_interior_along": 0.5})
 
 
 def test_a_faint_second_border_the_screen_ranked_out_is_measured_in_the_partner_search():
@@ -1465,3 +1471,25 @@ def test_a_colour_verified_partner_runs_as_long_as_the_border():
     frames = _bench_frames((590,), CAM, seed=8)
     assert frames[0].truth.in_view
     _assert_no_wrong_but_without(frames, CAM, {"partner_direct_support_ratio": 0.5}, 1)
+
+
+def test_a_close_pipe_with_growth_on_its_centre_line_keeps_its_colour_pair():
+    # gravel, moderately turbid and clear water, pipe fully in view at 0.9 m (benchmark seed
+    # 18, 640x480, frames 472 and 1367): the grey search found one border; the colour
+    # fallback found both (support 0.72-0.97, 0.1-0.3 px from the truth), but growth patches
+    # and a field joint cover the centre line over more than half the pipe's length, no more
+    # red than the floor: the centre reached colour_interior_ratio at 37 and 44 % of the
+    # stations (median test: rejected, one border). colour_interior_along keeps the pair
+    frames = _bench_frames((472, 1367), CAM, seed=18)
+    assert all(res.truth.fully_in_view for res in frames)
+    _assert_found_only_with_defaults(frames, CAM, {"colour_interior_along": 0.5})
+
+
+def test_a_gravel_band_coloured_in_places_is_no_colour_pair():
+    # gravel, moderately turbid water, no pipe / pipe in view elsewhere (benchmark seed 18,
+    # 640x480, frames 626 and 1042): colour pairs between chains of stone edges whose centre
+    # reaches colour_interior_ratio at 36 and 35 % of the stations, as a close pipe's with
+    # growth on it; their borders are shorter (support 0.53 and 0.47):
+    # colour_interior_along_support keeps the median test for them (false and wrong without)
+    frames = _bench_frames((626, 1042), CAM, seed=18)
+    _assert_no_wrong_but_without(frames, CAM, {"colour_interior_along_support": 0.0}, 2)

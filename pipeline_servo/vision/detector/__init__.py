@@ -152,7 +152,12 @@ keeps Canny + ``cv2.HoughLines`` at its heart and adds what makes it reliable:
    step of one sign. A colour pair must have the pipe on the ``colour_polarity`` side of both
    borders and a centre line that differs from the floor outside both borders by
    ``colour_interior_ratio`` of their steps (rejects bands between the edges of different grout
-   lines); the texture continuation test is stricter there (``colour_max_inside_texture``).
+   lines), along half the band (the median of 16 stations), or, in a full search on images at
+   least ``pixel_scale_width`` wide when both borders have ``colour_interior_along_support``,
+   along ``colour_interior_along`` of it (marine growth and field joints, no more red than the
+   floor, cover a close pipe's centre line over half its length or more; a band of gravel
+   between chance chains of stone edges has shorter borders); the texture continuation test
+   is stricter there (``colour_max_inside_texture``).
    The track remembers the channel it was found on.
    **Projection search** (``projection_search``, colour input at least
    ``proj_min_image_width`` wide): when the colour search finds no pair either. A thin pipe

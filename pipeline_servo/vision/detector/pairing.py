@@ -124,13 +124,14 @@ def _band_stations(m1: Measured, m2: Measured, n: int, fractions: NDArray[np.flo
 
 
 def interior_contrast(fr: Frame, image_f: NDArray[np.float32], polarity: float,
-                      m1: Measured, m2: Measured, fractions: tuple[float, ...] = (0.5,)
-                      ) -> tuple[float, float]:
+                      m1: Measured, m2: Measured, fractions: tuple[float, ...] = (0.5,),
+                      quantile: float = 0.5) -> tuple[float, float]:
     """How much the band between the borders differs from the floor beyond each of them.
 
     At 16 stations along ``m1``'s inlier span: ``image_f`` at the points ``fractions`` of
     the way between the borders and at the points ``mean(far_window_px)`` (scaled) outside
-    each border; returns the medians of ``polarity × (inside − outside_i)``, ``i = 1, 2``.
+    each border; returns the medians (``quantile`` 0.5; else that quantile) of
+    ``polarity × (inside − outside_i)``, ``i = 1, 2``.
     """
     p = fr.params
     l1, l2 = m1.line, m2.line
@@ -142,22 +143,26 @@ def interior_contrast(fr: Frame, image_f: NDArray[np.float32], polarity: float,
     P = to_image_px(fr.camera, fr.distorted, np.concatenate([mid, out1, out2])).astype(np.float32)
     v = cv2.remap(image_f, P.reshape(1, -1, 2), None, cv2.INTER_LINEAR,
                   borderMode=cv2.BORDER_REPLICATE).reshape(fra.size + 2, 16).astype(float)
-    d_1 = float(np.median(polarity * (v[:-2] - v[-2][None, :])))
-    d_2 = float(np.median(polarity * (v[:-2] - v[-1][None, :])))
-    return d_1, d_2
+    d = [polarity * (v[:-2] - v[k][None, :]) for k in (-2, -1)]
+    if quantile == 0.5:
+        return float(np.median(d[0])), float(np.median(d[1]))
+    return float(np.quantile(d[0], quantile)), float(np.quantile(d[1], quantile))
 
 
 def coloured_interior(fr: Frame, m1: Measured, m2: Measured, ratio: float,
-                      fractions: tuple[float, ...] = (0.5,)) -> bool:
+                      fractions: tuple[float, ...] = (0.5,), along: float = 0.5) -> bool:
     """Colour channel: whether the centre line between the borders differs from the floor.
 
     :func:`interior_contrast` on the channel with its ``polarity``, at ``fractions`` of
     the way between the borders (the centre point by default; 1/4, 1/2, 3/4 for a
     projection pair with ``proj_interior_across``): each must reach ``ratio × |step_i|``
     (``ratio``: ``colour_interior_ratio``, or ``proj_interior_ratio`` for a projection
-    pair).
+    pair) over at least the fraction ``along`` of the 16 stations along the band (0.5:
+    the median; ``colour_interior_along`` for a long pair of the colour fallback's full
+    search, see :func:`best_pair`).
     """
-    d_1, d_2 = interior_contrast(fr, fr.image_f, float(fr.polarity), m1, m2, fractions)
+    d_1, d_2 = interior_contrast(fr, fr.image_f, float(fr.polarity), m1, m2, fractions,
+                                 1.0 - along)
     return d_1 >= ratio * m1.abs_step and d_2 >= ratio * m2.abs_step
 
 
@@ -545,7 +550,11 @@ def best_pair(
         if fr.polarity:
             ratio = p.proj_interior_ratio if projected else p.colour_interior_ratio
             fracs = (0.25, 0.5, 0.75) if projected and p.proj_interior_across else (0.5,)
-            if not coloured_interior(fr, m1, m2, ratio, fracs):
+            along = (p.colour_interior_along  # full search, long borders, 640 px and up
+                     if not projected and track is None and fr.px_scale >= 1.0
+                     and min(m1.support, m2.support) >= p.colour_interior_along_support
+                     else 0.5)
+            if not coloured_interior(fr, m1, m2, ratio, fracs, along):
                 continue
         elif (min(abs(m1.step) / max(m1.abs_step, 1e-6),
                   abs(m2.step) / max(m2.abs_step, 1e-6)) < p.grey_step_consistency

@@ -176,6 +176,30 @@ class DetectorParams:
         "(far_window_px outside each border, median along the borders) by at least this "
         "fraction of that border's step, with the colour_polarity sign (a band between two "
         "edges of different tile grout lines is not a coloured pipe)")
+    colour_interior_along: float = _p(
+        0.3, 0.05, 0.5, "colour channel, full search, images at least pixel_scale_width wide, pairs"
+        " whose borders both have colour_interior_along_support: colour_interior_ratio need only "
+        "hold over this fraction of the 16 stations along the band (the quantile 1 - this of the "
+        "centre's contrast to the floor beyond each border; 0.5 = the median = off). Marine growth "
+        "patches and field joints cover a close pipe's centre line over half its length or more, "
+        "and on the colour-opponent channel they are no more red than the floor (0.4-2 of the "
+        "border's step less, where the coating shows 1-5 steps more): the median rejected the "
+        "pipe's own pair (detected with it 0.1-0.6 px from the truth; 4 of the 7 gains in clear or "
+        "moderate water at 0.9-1.6 m). Benchmark seeds 1-18 at 640x480, all waters, colour pairs "
+        "failing the median test: with borders of support >= 0.7 the true pairs reach the ratio at "
+        "0.30-0.49 of the stations (148 pairs), the others (37: 35 tile bands, 2 gravel) at most"
+        " 0.24 (seed 13 frame 1420). 32 frames gained (clear 1, moderate 6, murky 25: seed 18 "
+        "frames 472, 560, 1367, seed 6 frame 366, seed 16 frames 693, 929, seed 13 frame 1083), "
+        "none lost, false + wrong 80 -> 74; not measured at 320x240 (gated)")
+    colour_interior_along_support: float = _p(
+        0.7, 0.0, 1.0, "colour_interior_along applies only to a pair whose borders both have "
+        "this support: a pipe's coating steps against the floor along its whole outline "
+        "(growth and joints reach the outline in patches only); a band of gravel between "
+        "chance chains of stone edges, coloured stones in it, has shorter borders. Seeds 1-18 "
+        "at 640x480: the colour pairs failing the median test whose centre reaches the ratio "
+        "at 0.3 of the stations or more and that are not the pipe have support at most 0.65 "
+        "(seed 4 frame 114, seed 6 frame 1258; 0 = no such gate: seed 18 frames 626 false, "
+        "1042 wrong)")
     grey_step_consistency: float = _p(
         0.5, 0.0, 1.0, "grey channel: min |median(step)| / median(|step|) of both borders of a "
         "pair (1 = the step keeps its sign all along the border; an edge chained from unrelated "
