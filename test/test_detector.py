@@ -22,6 +22,7 @@ from pipeline_servo.vision.detector import (
     LineDetector,
     UnusableImageError,
     draw_debug,
+    projection,
 )
 from pipeline_servo.vision.detector.projection import detect_projection
 from pipeline_servo.vision.render import Renderer, SceneParams
@@ -972,6 +973,28 @@ def test_projection_borders_keep_the_strip_line_when_it_is_better_supported():
     frames = _bench_frames((269,), CAM)
     assert frames[0].truth.in_view and not frames[0].truth.fully_in_view
     assert _wrong_detections(frames, CAM, {}) == 0
+
+
+def test_projection_border_found_at_few_stations_counts_its_projected_length(monkeypatch):
+    # far pipes on gravel in moderately turbid water (benchmark frames, 640x480, 3.3-4.0 m,
+    # seeds 1, 15 and 2): one border's inlier edge points cluster at 3-4 adjacent stations of
+    # 12, where the light cone lights the floor most (a 41-52 px inlier span, under
+    # min_border_length_px), while the projection found its step along the whole chord
+    # (support raised by proj_full_support_snr). proj_support_length credits it with that
+    # length; such a border is strip-refined again from its partner's direction
+    frames = (_bench_frames((697,), CAM, seed=1) + _bench_frames((144,), CAM, seed=15)
+              + _bench_frames((436,), CAM, seed=2))
+    assert all(res.truth.fully_in_view for res in frames)
+    _assert_found_only_with_defaults(frames, CAM, {"proj_support_length": False})
+    # seed 2 frame 436: the coarse projection's angle was 3 deg off; the short border kept
+    # it (strip_refine turns at most proj_angle_step_deg) and lay 6.7 px off. Refined again
+    # from the partner's direction it lies within 2 px (the test can fail)
+    # a close pipe at the image's edge (tiles, murky water, 2.0 m, seed 18): its partner, 4.4
+    # deg off, found at 4 of 12 stations, is no direction to refine the short border from
+    frames = frames + _bench_frames((700,), CAM, seed=18)
+    assert _wrong_detections(frames, CAM, {}) == 0
+    monkeypatch.setattr(projection, "refine_along", lambda fr, m, ref, snr: m)
+    assert _wrong_detections(frames[2:3], CAM, {}) == 1
 
 
 def test_projection_interior_is_taken_across_the_band():

@@ -184,7 +184,13 @@ keeps Canny + ``cv2.HoughLines`` at its heart and adds what makes it reliable:
    stations alone, keeps its strip line, ``proj_weak_border_strip_line``; a border whose
    stations found its edge at fewer than 3 of them is measured again with the gradient floor
    ``proj_faint_min_gradient`` when neither border of the pair reaches ``proj_strong_step``:
-   the 5 px smoothed gradient of a 3.5-5 DN border stays under ``proj_edge_min_gradient``),
+   the 5 px smoothed gradient of a 3.5-5 DN border stays under ``proj_edge_min_gradient``;
+   a border whose support was raised to its pair's SNR (``proj_full_support_snr``) counts
+   that share of its chord as its length in the ``min_border_length_px`` test
+   (``proj_support_length``: the few stations that find a far border's edge lie together
+   along one part of it); when their span is shorter than ``min_border_length_px`` and the
+   partner's is not, the border is strip-refined again from the partner's direction
+   (:func:`~.projection.refine_along`: its few inliers do not fix its angle)),
    and paired
    with every pair test of step 6 and of the colour channel (the interior test with
    ``proj_interior_ratio``, across the band with ``proj_interior_across``), the band-profile

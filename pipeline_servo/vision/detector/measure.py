@@ -49,6 +49,10 @@ class Measured:
     """The per-line tests with the ``colour_partner_*`` limits for the step fraction,
     sharpness and far-window ratio (a colour-verified partner,
     :func:`~.pairing.colour_partner_pair`)."""
+    station_support: float | None = None
+    """A projection border's support on its own stations, when ``support`` was raised to
+    its pair's projection SNR (``proj_full_support_snr``, :func:`~.projection.measure_projected`)
+    """
 
 
 def side_windows(p: DetectorParams, sc: float) -> tuple[float, float]:
@@ -262,6 +266,8 @@ def measured_from(fr: Frame, m: dict[str, NDArray[np.float64]]) -> list[Measured
         ends = m["ends"][i]
         sharp = float(m["grad"][i] / max(m["abs_step"][i], 1e-6))
         length = float(np.hypot(*(ends[1] - ends[0])))
+        if "length" in m:  # the length the border is known over (proj_support_length)
+            length = max(length, float(m["length"][i]))
         base = (
             m["support"][i] >= p.min_support
             and m["abs_step"][i] >= p.min_step_contrast

@@ -738,6 +738,26 @@ class DetectorParams:
         "few stations that found the faint edge drifts, the strip line averages the whole "
         "border (benchmark at 640×480: without it 4 of the new pairs, murky pipes at 1.8-2.7 "
         "m, had a border 3-4.5 px off)")
+    proj_support_length: bool = _p(
+        True, None, None, "a projection border whose support was raised to its pair's "
+        "projection SNR (proj_full_support_snr) also has that share of its chord as its "
+        "length in the min_border_length_px test (images at least pixel_scale_width wide): "
+        "the few stations (3-4 of 12) that find a far or murky pipe's faint border lie "
+        "together along the part of it where its step is strongest (seed 1 frame 697: 8.5 and "
+        "5 DN on the two halves of its chord), an inlier span of 41-60 px, while the "
+        "projection found the step along the whole chord (credited 175-234 px in moderate "
+        "water, the strip lines 0.5-0.9 px from the truth). Such a border is strip-refined "
+        "again from its partner's direction (projection.refine_along, as an anchored pair's "
+        "partner): its few inliers do not fix "
+        "its angle, and the coarse projection's, 3 deg off on seed 2 frame 436, left it 6.7 "
+        "px off (1.8 after). Only when the partner's own inliers span min_border_length_px "
+        "and it passes min_support on its own stations (station_support; 6-8 of 12 in the "
+        "pairs gained, 4 in a wrong one: seed 18 frame 700, a close pipe at the image's edge "
+        "in murky water, its partner 4.4 deg off); else the pair is rejected, as before. "
+        "Benchmark seeds 1-18 at 640x480, all waters, tracking off: 6 more correct (3 far "
+        "pipes at 3.3-4 m on gravel in moderate water: seed 1 frame 697, seed 2 frame 436, "
+        "seed 15 frame 144; 3 pipes at 2.2-2.5 m in murky water), none lost, no false or "
+        "wrong detection more. No projection search at 320x240")
     proj_keep_strip_line: bool = _p(
         True, None, None, "a projection border is also measured on the strip-refined line "
         "itself (no refit), and that measurement is taken when it passes the per-line tests "

@@ -199,11 +199,7 @@ def anchored_pair(fr: Frame, m1: Measured, m2: Measured, anchor: Measured, snr: 
     partner = (m1, m2)[1 - i]
     m = measure_projected(fr, anchor.line, snr, strip=snr < p.proj_min_snr,
                           own_line=True)
-    n = anchor.line[:2] if float(anchor.line[:2] @ partner.line[:2]) > 0 else -anchor.line[:2]
-    mid = partner.ends.mean(axis=0)
-    lr = strip_refine(fr, np.array([n[0], n[1], -float(n @ mid)]),
-                      math.copysign(1.0, partner.step), 1.0)
-    mp = None if lr is None else measure_projected(fr, lr, snr, strip=snr < p.proj_min_snr)
+    mp = refine_along(fr, partner, anchor.line, snr)
     if m is None or mp is None or not (m.ok and mp.ok):
         return None
     pair = best_pair(fr, [m, mp], None, projected=True)
@@ -211,6 +207,20 @@ def anchored_pair(fr: Frame, m1: Measured, m2: Measured, anchor: Measured, snr: 
         return None
     fr.count("projection_anchored")
     return pair[0], pair[1]
+
+
+def refine_along(fr: Frame, m: Measured, ref: Line, snr: float) -> Measured | None:
+    """Border ``m`` strip-refined again from the direction of line ``ref``, and measured.
+
+    :func:`~.polish.strip_refine` within ``±proj_angle_step_deg`` of ``ref``'s direction,
+    about ``m``'s midpoint, then :func:`measure_projected` (``snr``: its pair's).
+    """
+    p = fr.params
+    n = ref[:2] if float(ref[:2] @ m.line[:2]) > 0 else -ref[:2]
+    mid = m.ends.mean(axis=0)
+    lr = strip_refine(fr, np.array([n[0], n[1], -float(n @ mid)]), math.copysign(1.0, m.step),
+                      1.0)
+    return None if lr is None else measure_projected(fr, lr, snr, strip=snr < p.proj_min_snr)
 
 
 def detect_projection(fr: Frame, anchor: Measured | None = None) -> Detection | None:
@@ -259,6 +269,23 @@ def detect_projection(fr: Frame, anchor: Measured | None = None) -> Detection | 
             ms = [measure_projected(fr, lr, snr, p.proj_faint_min_gradient,
                                     strip=snr < p.proj_min_snr)
                   if m is None and lr is not None else m for m, lr in zip(ms, lrs, strict=True)]
+        m1, m2 = ms
+        if (p.proj_support_length and fr.px_scale >= 1.0 and m1 is not None and m2 is not None
+                and m1.ok and m2.ok):
+            # proj_support_length: a border whose few inliers span less than
+            # min_border_length_px is refined again from its partner's direction, when the
+            # partner passes the support test on its own stations; else it fails
+            short = [float(np.hypot(*(m.ends[1] - m.ends[0]))) < p.min_border_length_px
+                     for m in (m1, m2)]
+            if any(short):
+                ref = m2 if short[0] else m1
+                if short[0] == short[1] or (ref.station_support is not None
+                                            and ref.station_support < p.min_support):
+                    fr.count("projection_short_border_rejected")
+                    continue
+                fr.count("projection_short_border_refined")
+                ms = ([refine_along(fr, m1, m2.line, snr), m2] if short[0]
+                      else [m1, refine_along(fr, m2, m1.line, snr)])
         if any(m is None or not m.ok for m in ms):
             fr.count("projection_line_failed")
             continue
@@ -288,7 +315,9 @@ def measure_projected(fr: Frame, ln: Line, snr: float = 0.0,
     border loses stations to the floor's texture, a strong one only where it ends.
     ``snr``: the candidate pair's projection SNR; with ``proj_full_support_snr`` the
     border's support is at least ``snr / proj_full_support_snr`` (at most 1), the station
-    support still deciding the strong-border test and which measurement is taken; with
+    support still deciding the strong-border test and which measurement is taken, and with
+    ``proj_support_length`` its length (per-line test) at least that support times its
+    chord; with
     ``proj_weak_border_strip_line`` a border whose refit has a station support under
     ``min_support`` takes the strip line's measurement when it passes. ``min_gradient``:
     the edge points' gradient floor, ``proj_edge_min_gradient`` by default
@@ -302,7 +331,8 @@ def measure_projected(fr: Frame, ln: Line, snr: float = 0.0,
     seg = chord(fr.camera, ln, margin=0.0)
     if seg is None:
         return None
-    half = 0.5 * float(np.hypot(*(seg[1] - seg[0]))) / p.proj_stations
+    chord_len = float(np.hypot(*(seg[1] - seg[0])))
+    half = 0.5 * chord_len / p.proj_stations
     along = tuple(np.linspace(-half, half, max(3, int(half) + 1)))
     sc = fr.px_scale
     smooth = max(1, round(p.proj_smooth_px * sc)) if p.proj_smooth_px else 0
@@ -320,6 +350,8 @@ def measure_projected(fr: Frame, ln: Line, snr: float = 0.0,
         station = float(m["support"][0]) if m is not None and len(m["support"]) else 0.0
         if m is not None and boost > 0:
             m = {**m, "support": np.maximum(m["support"], boost)}
+            if p.proj_support_length and sc >= 1.0:
+                m["length"] = m["support"] * chord_len  # proj_support_length
         out = measured_from(fr, m) if m is not None else []
         if out and out[0].ok and (out[0].abs_step >= p.proj_strong_step
                                   and station < p.proj_strong_min_support):
@@ -330,4 +362,6 @@ def measure_projected(fr: Frame, ln: Line, snr: float = 0.0,
                 or (not refit and (strip or best_station < p.min_support)
                     and p.proj_weak_border_strip_line)))):
             best, best_station = out[0], station
+    if best is not None and boost > 0:
+        best = dataclasses.replace(best, station_support=best_station)
     return best
