@@ -1001,6 +1001,17 @@ def test_projection_border_found_at_few_stations_counts_its_projected_length(mon
     assert _wrong_detections(frames[2:3], CAM, {}) == 1
 
 
+def test_a_short_projection_border_beside_a_wide_band_is_no_far_border():
+    # a murky pipe at 0.83 m partly in view, one border visible (sand, benchmark frame of
+    # seed 19, 640x480; found after round 9 was measured on that seed): the projection paired
+    # the visible border with a short line 122 px away, and proj_support_length credited it
+    # its projected length. A far pipe's pair is narrow (the gains: 36-61 px), so the credit
+    # stops at proj_support_length_max_width_px
+    frames = _bench_frames((1318,), CAM, seed=19)
+    assert frames[0].truth.in_view and frames[0].truth.borders_norm is None
+    _assert_no_wrong_but_without(frames, CAM, {"proj_support_length_max_width_px": 0.0}, 1)
+
+
 def test_projection_interior_is_taken_across_the_band():
     # a far pipe on gravel in moderately turbid water (benchmark frame, 640x480, 3.7 m) with
     # large growth patches along its centre line: the centre line alone is at the floor's

@@ -195,7 +195,8 @@ keeps Canny + ``cv2.HoughLines`` at its heart and adds what makes it reliable:
    (``proj_support_length``: the few stations that find a far border's edge lie together
    along one part of it); when their span is shorter than ``min_border_length_px`` and the
    partner's is not, the border is strip-refined again from the partner's direction
-   (:func:`~.projection.refine_along`: its few inliers do not fix its angle)),
+   (:func:`~.projection.refine_along`: its few inliers do not fix its angle), in a pair at
+   most ``proj_support_length_max_width_px`` wide (a far pipe's silhouette is narrow)),
    and paired
    with every pair test of step 6 and of the colour channel (the interior test with
    ``proj_interior_ratio``, across the band with ``proj_interior_across``), the band-profile

@@ -782,6 +782,15 @@ class DetectorParams:
         "pipes at 3.3-4 m on gravel in moderate water: seed 1 frame 697, seed 2 frame 436, "
         "seed 15 frame 144; 3 pipes at 2.2-2.5 m in murky water), none lost, no false or "
         "wrong detection more. No projection search at 320x240")
+    proj_support_length_max_width_px: float = _p(
+        80.0, 0.0, 2000.0, "proj_support_length applies only to a pair at most this wide "
+        "[px at pixel_scale_width, scaled] (0 = no limit): a faint border found at a few "
+        "stations is a far or murky pipe's, whose silhouette is narrow (the 0.2 m pipe is "
+        "f 0.2 / h px wide, 80 px at 1.5 m); a close pipe's borders are strong, and a short one "
+        "beside a wide band is floor texture. The pairs gained were 36-61 px wide (far gravel "
+        "pipes in moderate water 36-41 px, murky 50-61 px); a pair 122 px wide was a wrong "
+        "detection (held-out seed 19 frame 1318: a murky pipe at 0.83 m, partly in view, its one "
+        "visible border paired with a short line; found after round 9 was measured there)")
     proj_keep_strip_line: bool = _p(
         True, None, None, "a projection border is also measured on the strip-refined line "
         "itself (no refit), and that measurement is taken when it passes the per-line tests "

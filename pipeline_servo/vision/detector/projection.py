@@ -22,7 +22,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from pipeline_servo.vision.detector.frame import Frame
-from pipeline_servo.vision.detector.lines import Line, chord, undistort_line
+from pipeline_servo.vision.detector.lines import Line, chord, pair_width, undistort_line
 from pipeline_servo.vision.detector.measure import Measured, measure_batch, measured_from
 from pipeline_servo.vision.detector.pairing import best_pair
 from pipeline_servo.vision.detector.params import Detection
@@ -274,13 +274,17 @@ def detect_projection(fr: Frame, anchor: Measured | None = None) -> Detection | 
                 and m1.ok and m2.ok):
             # proj_support_length: a border whose few inliers span less than
             # min_border_length_px is refined again from its partner's direction, when the
-            # partner passes the support test on its own stations; else it fails
+            # partner passes the support test on its own stations and the pair is at most
+            # proj_support_length_max_width_px wide; else it fails
             short = [float(np.hypot(*(m.ends[1] - m.ends[0]))) < p.min_border_length_px
                      for m in (m1, m2)]
             if any(short):
                 ref = m2 if short[0] else m1
-                if short[0] == short[1] or (ref.station_support is not None
-                                            and ref.station_support < p.min_support):
+                wide = (p.proj_support_length_max_width_px > 0
+                        and pair_width(fr.camera, m1.line, m2.line)
+                        > p.proj_support_length_max_width_px * fr.px_scale)
+                if wide or short[0] == short[1] or (ref.station_support is not None
+                                                    and ref.station_support < p.min_support):
                     fr.count("projection_short_border_rejected")
                     continue
                 fr.count("projection_short_border_refined")
