@@ -223,6 +223,36 @@ def refine_along(fr: Frame, m: Measured, ref: Line, snr: float) -> Measured | No
     return None if lr is None else measure_projected(fr, lr, snr, strip=snr < p.proj_min_snr)
 
 
+def short_border_pair(fr: Frame, m1: Measured, m2: Measured, snr: float
+                      ) -> tuple[Measured | None, Measured | None] | None:
+    """A projection pair with a border credited its projected length (``proj_support_length``).
+
+    A border whose own inliers span less than ``min_border_length_px`` (it passed the
+    length test on its credited length) is refined again from its partner's direction
+    (:func:`refine_along`) when the partner's span is long enough, the partner passes
+    ``min_support`` on its own stations and the pair is at most
+    ``proj_support_length_max_width_px`` wide; otherwise the pair is rejected (``None``).
+    ``(m1, m2)`` unchanged when neither border is short.
+    """
+    p = fr.params
+    short = [float(np.hypot(*(m.ends[1] - m.ends[0]))) < p.min_border_length_px
+             for m in (m1, m2)]
+    if not any(short):
+        return m1, m2
+    ref = m2 if short[0] else m1
+    wide = (p.proj_support_length_max_width_px > 0
+            and pair_width(fr.camera, m1.line, m2.line)
+            > p.proj_support_length_max_width_px * fr.px_scale)
+    if wide or short[0] == short[1] or (ref.station_support is not None
+                                        and ref.station_support < p.min_support):
+        fr.count("projection_short_border_rejected")
+        return None
+    fr.count("projection_short_border_refined")
+    if short[0]:
+        return refine_along(fr, m1, m2.line, snr), m2
+    return m1, refine_along(fr, m2, m1.line, snr)
+
+
 def detect_projection(fr: Frame, anchor: Measured | None = None) -> Detection | None:
     """Projection search on the current channel (see the module docstring, step 7).
 
@@ -272,24 +302,10 @@ def detect_projection(fr: Frame, anchor: Measured | None = None) -> Detection | 
         m1, m2 = ms
         if (p.proj_support_length and fr.px_scale >= 1.0 and m1 is not None and m2 is not None
                 and m1.ok and m2.ok):
-            # proj_support_length: a border whose few inliers span less than
-            # min_border_length_px is refined again from its partner's direction, when the
-            # partner passes the support test on its own stations and the pair is at most
-            # proj_support_length_max_width_px wide; else it fails
-            short = [float(np.hypot(*(m.ends[1] - m.ends[0]))) < p.min_border_length_px
-                     for m in (m1, m2)]
-            if any(short):
-                ref = m2 if short[0] else m1
-                wide = (p.proj_support_length_max_width_px > 0
-                        and pair_width(fr.camera, m1.line, m2.line)
-                        > p.proj_support_length_max_width_px * fr.px_scale)
-                if wide or short[0] == short[1] or (ref.station_support is not None
-                                                    and ref.station_support < p.min_support):
-                    fr.count("projection_short_border_rejected")
-                    continue
-                fr.count("projection_short_border_refined")
-                ms = ([refine_along(fr, m1, m2.line, snr), m2] if short[0]
-                      else [m1, refine_along(fr, m2, m1.line, snr)])
+            refined = short_border_pair(fr, m1, m2, snr)
+            if refined is None:
+                continue
+            ms = list(refined)
         if any(m is None or not m.ok for m in ms):
             fr.count("projection_line_failed")
             continue
