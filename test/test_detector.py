@@ -625,11 +625,14 @@ def test_projection_pairs_need_only_a_weak_interior_contrast():
     # channel's interior test (0.8 of the border steps) rejected these correct projection pairs
     frames = _bench_frames((219, 483, 647, 671, 896, 1416), CAM)
     assert all(res.truth.fully_in_view for res in frames)
-    # (colour_interior_along off for "old": with it the colour search finds frame 647's pipe)
+    # (colour_interior_along off for "old": with it the colour search finds frame 647's pipe;
+    # so is proj_linear_pass: with the old interior test its second pass pairs frame 219's
+    # pipe with a border 3 px or more off)
     found = {name: _correct_detections(frames, kw, name)
              for name, kw in (("new", {}), ("old", {"proj_interior_ratio": 0.8,
                                                     "proj_interior_across": False,
-                                                    "colour_interior_along": 0.5}))}
+                                                    "colour_interior_along": 0.5,
+                                                    "proj_linear_pass": False}))}
     assert found["new"] >= 5 and found["old"] <= 1, found  # the test can fail
 
 
@@ -747,7 +750,9 @@ def test_a_far_pipe_just_under_proj_min_snr_is_found_as_a_faint_pair():
     frames = (_bench_frames((1173, 1394), CAM, seed=1) + _bench_frames((552,), CAM, seed=2)
               + _bench_frames((43, 1343), CAM, seed=5))
     assert all(res.truth.fully_in_view for res in frames)
-    _assert_found_only_with_defaults(frames, CAM, {"proj_faint_pair_snr": 0.0})
+    # (the second projection pass, proj_linear_pass, finds some of them too: off for "old")
+    _assert_found_only_with_defaults(frames, CAM, {"proj_faint_pair_snr": 0.0,
+                                                   "proj_linear_pass": False})
 
 
 def test_a_faint_pair_needs_a_band_wide_enough_and_its_strip_lines():
@@ -989,7 +994,9 @@ def test_projection_border_found_at_few_stations_counts_its_projected_length(mon
     frames = (_bench_frames((697,), CAM, seed=1) + _bench_frames((144,), CAM, seed=15)
               + _bench_frames((436,), CAM, seed=2))
     assert all(res.truth.fully_in_view for res in frames)
-    _assert_found_only_with_defaults(frames, CAM, {"proj_support_length": False})
+    # (the second projection pass, proj_linear_pass, finds some of them too: off for "old")
+    _assert_found_only_with_defaults(frames, CAM, {"proj_support_length": False,
+                                                   "proj_linear_pass": False})
     # seed 2 frame 436: the coarse projection's angle was 3 deg off; the short border kept
     # it (strip_refine turns at most proj_angle_step_deg) and lay 6.7 px off. Refined again
     # from the partner's direction it lies within 2 px (the test can fail)
@@ -1018,8 +1025,10 @@ def test_projection_interior_is_taken_across_the_band():
     # level in the minus-blue channel, the band at 1/4, 1/2 and 3/4 of its width is not
     frames = _bench_frames((230,), CAM)
     assert frames[0].truth.fully_in_view
+    # (the second projection pass, proj_linear_pass, finds it too: off for "old")
     found = {name: _correct_detections(frames, kw, name)
-             for name, kw in (("new", {}), ("old", {"proj_interior_across": False}))}
+             for name, kw in (("new", {}), ("old", {"proj_interior_across": False,
+                                                    "proj_linear_pass": False}))}
     assert found == {"new": 1, "old": 0}, found  # the test can fail
 
 
@@ -1527,3 +1536,29 @@ def test_a_gravel_band_coloured_in_places_is_no_colour_pair():
     # colour_interior_along_support keeps the median test for them (false and wrong without)
     frames = _bench_frames((626, 1042), CAM, seed=18)
     _assert_no_wrong_but_without(frames, CAM, {"colour_interior_along_support": 0.0}, 2)
+
+
+def test_a_far_pipe_at_the_light_cones_edge_is_found_with_the_shading_as_a_local_plane():
+    # far pipes at 3.85 and 4.0 m on gravel in moderately turbid water, near the image's edge
+    # (benchmark seed 6 frame 703, seed 19 frame 565, 640x480): the light cone's shading
+    # rises steeply towards the image's edge, and its Gaussian-weighted mean (proj_flatten_px)
+    # lags behind it there: the residual ramp adds to the inner border's step and takes from
+    # the outer one's (2.5 and 5.4 robust spreads, the inner 5.9 and 6.3; frame 565's pair
+    # ranked first, its outer border 3.3 DN under proj_min_step_contrast), and nothing was
+    # found (no_pipe). With the shading as the local plane (proj_linear_pass) the outer
+    # borders stand at 4.6 and 8.6 spreads, measured on the channel flattened alike
+    frames = _bench_frames((703,), CAM, seed=6) + _bench_frames((565,), CAM, seed=19)
+    assert all(res.truth.fully_in_view for res in frames)
+    _assert_found_only_with_defaults(frames, CAM, {"proj_linear_pass": False})
+
+
+@pytest.mark.parametrize("seed, ks, old", [(4, (352, 979), {"proj_linear_min_width_px": 0.0}),
+                                           (1, (640,), {"proj_linear_max_width_px": 0.0})])
+def test_the_linear_projection_pass_pairs_only_a_far_pipes_width(seed, ks, old):
+    # the second projection pass (proj_linear_pass) on frames where nothing else was found
+    # (benchmark, 640x480): gravel at 0.65-0.8 m with no pipe in view (seed 4 frames 352 and
+    # 979), a false pair 17.6-18.5 px wide between chains of stones; a close pipe at 1.5 m in
+    # murky water (seed 1 frame 640), a pair 88 px wide with a border on a field joint,
+    # 12.5 px off. A far pipe (the pass's task) is 26-48 px wide
+    frames = _bench_frames(ks, CAM, seed=seed)
+    _assert_no_wrong_but_without(frames, CAM, old, len(ks))

@@ -210,6 +210,14 @@ keeps Canny + ``cv2.HoughLines`` at its heart and adds what makes it reliable:
    partner is strip-refined again from its direction) or, when that pair fails the pair
    tests, rejected: the strip projection of a border with growth or stones along it, or
    along the image's edge, tilts by 1-8°, and the pair with it.
+   When the projection search finds no pair and the grey search found no good border, on
+   images at least ``pixel_scale_width`` wide, a **second pass** (``proj_linear_pass``,
+   :func:`~.projection.projection_pass`) estimates the light cone's shading as the
+   Gaussian-weighted least-squares plane about each pixel instead of the weighted mean (the
+   mean lags behind the shading where it slopes, most near the image's edges, and the
+   residual ramp takes from a far pipe's outer border what it adds to the inner one), on the
+   level and on the full-resolution channel the borders are measured on, for pairs a far
+   pipe's width (``proj_linear_min_width_px``–``proj_linear_max_width_px``).
 8. **Tracking** (``tracking``): the borders are predicted with constant velocity; the predicted
    borders are first re-measured directly (``track_direct``, search ``±track_search_px``, no
    Canny/Hough); when that fails, Canny + Hough run in a band of ``±track_roi_px`` around each

@@ -636,6 +636,52 @@ class DetectorParams:
         "water), no more false or wrong, the same wrong with 64 (fewer correct); 40 gave 1 "
         "more wrong, 24 four more (close pipes' borders paired with growth edges inside "
         "them, murky pipes 3.5 px off)")
+    proj_linear_pass: bool = _p(
+        True, None, None, "when the projection search finds no pair and the grey search found "
+        "no good border (a far pipe gives none), on images at least pixel_scale_width wide: a "
+        "second pass with the light cone's shading estimated as the Gaussian-weighted "
+        "least-squares plane about each pixel (first-order normalised convolution, same "
+        "proj_flatten_px) instead of the weighted mean, on the level image and, upsampled, on "
+        "the full-resolution channel its borders are refined and measured on. The weighted mean "
+        "lags behind the shading where it slopes, most near the image's edges, where the kernel "
+        "is cut off on one side and in the minus-blue channel the cone's shading rises steeply: "
+        "a residual ramp of 4-13 DN over the 10 level px (40 px) on the inner side of a "
+        "pipe near the edge, which adds to the step of the pipe's inner border and takes from "
+        "its outer one. In all 27 far pipes (3.3-4 m, moderate water, seeds 1-26 at 640x480) "
+        "that were not found (no_pipe) the weaker border was the outer one, at 0.2-5.6 robust "
+        "spreads in the projection (inner 5.0-10.9), so that the pair was no candidate (23) or "
+        "a border failed the per-line or pair tests (4; seed 19 frame 565: 3.3 DN against "
+        "proj_min_step_contrast 3.5); with the plane 1.1-8.6 (inner 6.6-14.1), the true pair "
+        "among the proj_max_candidates best in 22 (the best in 20). A second pass, not a "
+        "replacement: "
+        "the plane in the first pass (both flattened alike) found 42 more pipes on seeds 1-3, "
+        "lost 3 and made 11 more false or wrong (close pipes' borders paired with growth "
+        "edges inside them, sand ripples), as its lower noise lets more through every "
+        "threshold set with the mean. Benchmark seeds 1-26 at 640x480, all waters, tracking off, "
+        "with proj_linear_min_width_px and proj_linear_max_width_px: 75 more correct (19 far "
+        "pipes in moderate water, 56 pipes at 2.5-3.1 m in murky water, mostly on tiles), none "
+        "lost, false + wrong 122 -> 131: one false (seed 3 frame 1083, a sand ripple in clear "
+        "water at 1.9 m, 37 px wide) and 8 wrong, pipes found with a border 3.1-7.2 px off (seed 9 "
+        "frame 530, seed 10 frame 367, seed 23 frame 1347, seed 25 frame 146: far pipes at the "
+        "image's edge in moderate water; seed 13 frame 86, seed 18 frame 982, seed 22 frame "
+        "1131: murky tiles at 2.8-3.1 m; seed 19 frame 766: murky gravel, a pipe partly in view "
+        "paired 50 px off): a TRADE; 320x240 unchanged (no projection search there)")
+    proj_linear_max_width_px: float = _p(
+        48.0, 0.0, 2000.0, "max width of a pair of the proj_linear_pass [px at "
+        "pixel_scale_width, scaled] (0 = max_width_px): a far pipe's, the 0.2 m pipe at 2.7 m "
+        "or more (f 0.2 / (h - r), f = 615 px at 640 px width): the pairs gained were 31-47.5 "
+        "px wide; without a limit, close murky pipes at 1.5-1.7 m were paired 69 and 88 px "
+        "wide with a border on growth or a field joint, 4-12.5 px off (seed 1 frame 640, seed 2 "
+        "frame 260); nearer pipes' borders are stronger and the other searches' task")
+    proj_linear_min_width_px: float = _p(
+        26.0, 0.0, 2000.0, "min width of a pair of the proj_linear_pass [px at "
+        "pixel_scale_width, scaled] (0 = off): the 0.2 m pipe at 4 m seen 35 deg off the "
+        "optical axis is 26 px wide, the narrowest pipe gained 31 (seed 25 frame 271, 3.9 m); "
+        "without it, five false or wrong pairs 16.4-22.5 px wide between stones on gravel at "
+        "0.65-1.6 m (seed 4 frames 352 and 979, seed 6 frame 485, seed 8 frame 1193, seed 9 "
+        "frame 702): the band between two chance chains of stones differs from both flanks "
+        "at 47-80 % of 24 stations along it (both with the pair's sign), a far pipe's at "
+        "70-100 %: a sign test along the band does not tell them apart")
     proj_step_px: int = _p(
         2, 1, 10, "half-width of the step filter on a projection profile [px of the level]")
     proj_min_snr: float = _p(

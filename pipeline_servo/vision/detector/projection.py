@@ -2,7 +2,7 @@
 
 A thin, faint pipe on a textured floor gives no Canny edge chain. :func:`radon` projects the
 ``proj_weights`` channel's coarse pyramid level, its light-cone shading removed
-(:func:`flatten`), along lines (:func:`radon_geometry`, cached per
+(:func:`shading`), along lines (:func:`radon_geometry`, cached per
 image size), :func:`projection_pairs` finds pairs of opposite steps in the projections,
 :func:`detect_projection` refines the best candidates border by border on strip projections
 (:func:`~.polish.strip_refine`), measures them (:func:`measure_projected`) and pairs them
@@ -58,32 +58,55 @@ def radon_geometry(
     return phis, mats, counts
 
 
-def flatten(f: NDArray[np.float32], border: int, sigma: float) -> NDArray[np.float32]:
-    """``f`` minus its smooth shading (``proj_flatten_px``), plus the mean of the part projected.
+def shading(f: NDArray[np.float32], border: int, sigma: float, order: int = 0
+            ) -> tuple[NDArray[np.float32], float]:
+    """The smooth shading of ``f`` (``proj_flatten_px``) and the mean of the part projected.
 
-    The shading is ``f`` blurred by a Gaussian of ``sigma`` px, normalised over the image
-    without ``border`` px along its edges (the part that is projected, so the blur does not
-    mix in the zeroed border), computed on the image reduced ``sigma // 8`` times (0.4 ms
-    instead of 4 at 160×120; the same detections on the benchmark). A new array.
+    A Gaussian of ``sigma`` px normalised over the image without ``border`` px along its
+    edges (the part that is projected, so the blur does not mix in the zeroed border):
+    ``order`` 0 its weighted mean, ``order`` 1 (``proj_linear_pass``) the weighted
+    least-squares plane about each pixel (a first-order normalised convolution). Computed on
+    the image reduced ``sigma // 8`` times (0.4 ms instead of 4 at 160×120; the same
+    detections on the benchmark). The shading is a new array.
     """
     H, W = f.shape
     mask = np.zeros((H, W), np.float32)
     mask[border:H - border, border:W - border] = 1.0
     k = max(1, int(sigma // 8))  # the shading is smooth: blurred on an image k times smaller
     size = (math.ceil(W / k), math.ceil(H / k))
-    g_f = cv2.GaussianBlur(cv2.resize(f * mask, size, interpolation=cv2.INTER_AREA), (0, 0),
-                           sigma / k, borderType=cv2.BORDER_CONSTANT)
-    g_m = cv2.GaussianBlur(cv2.resize(mask, size, interpolation=cv2.INTER_AREA), (0, 0),
-                           sigma / k, borderType=cv2.BORDER_CONSTANT)
-    shade = cv2.resize(g_f / np.maximum(g_m, 1e-6), (W, H), interpolation=cv2.INTER_LINEAR)
-    mean = float((f * mask).sum() / max(float(mask.sum()), 1.0))
-    return (f - shade + mean).astype(np.float32)
+
+    def blur(a: NDArray[np.float32]) -> NDArray[np.float32]:
+        return cv2.GaussianBlur(cv2.resize(a * mask, size, interpolation=cv2.INTER_AREA),
+                                (0, 0), sigma / k, borderType=cv2.BORDER_CONSTANT)
+
+    g_m, g_f = blur(np.ones_like(f)), blur(f)
+    if order <= 0:
+        est = g_f / np.maximum(g_m, 1e-6)
+    else:  # the plane a + b x + c y fitted with the Gaussian's weights about each pixel
+        yy, xx = np.mgrid[0:H, 0:W].astype(np.float32)
+        xx, yy = (xx - (W - 1) / 2.0) / sigma, (yy - (H - 1) / 2.0) / sigma
+        g_x, g_y = blur(xx), blur(yy)
+        a = np.stack([np.stack([g_m, g_x, g_y], -1),
+                      np.stack([g_x, blur(xx * xx), blur(xx * yy)], -1),
+                      np.stack([g_y, blur(xx * yy), blur(yy * yy)], -1)], -2).astype(np.float64)
+        rhs = np.stack([g_f, blur(xx * f), blur(yy * f)], -1).astype(np.float64)[..., None]
+        coef = np.linalg.solve(a + 1e-6 * np.eye(3), rhs)[..., 0]
+        xs = cv2.resize(xx, size, interpolation=cv2.INTER_AREA)
+        ys = cv2.resize(yy, size, interpolation=cv2.INTER_AREA)
+        est = (coef[..., 0] + coef[..., 1] * xs + coef[..., 2] * ys).astype(np.float32)
+    shade = cv2.resize(est, (W, H), interpolation=cv2.INTER_LINEAR)
+    return shade, float((f * mask).sum() / max(float(mask.sum()), 1.0))
 
 
-def radon(fr: Frame) -> tuple[NDArray[np.float64], NDArray[np.float64], int, tuple[float, float]]:
-    """Projection profiles of the current channel's coarse level: ``(phis, P, level, (h, w))``.
+def radon(fr: Frame, order: int = 0
+          ) -> tuple[NDArray[np.float64], NDArray[np.float64], int, tuple[int, int],
+                     NDArray[np.float32] | None]:
+    """Projection profiles of the current channel's coarse level.
 
-    The level image is flattened first (:func:`flatten`, ``proj_flatten_px``).
+    Returns ``(phis, P, level, (h, w), shade)``. The level image is flattened first
+    (:func:`shading` of ``order``, ``proj_flatten_px``):
+    ``shade`` is the shading removed, minus the mean of the part projected (``None`` when
+    not flattened).
     ``P[i, j]``: mean of the level image along the line ``cos φ_i (x − c_x) + sin φ_i
     (y − c_y) = j − (D − 1)/2`` (``c`` the level's centre, ``D`` its diagonal + 2), ``nan``
     where the line inside the image is shorter than ``proj_min_line_fraction`` of the
@@ -98,8 +121,11 @@ def radon(fr: Frame) -> tuple[NDArray[np.float64], NDArray[np.float64], int, tup
     f = img.astype(np.float32)
     H, W = f.shape
     b = p.proj_border_px
+    shade = None
     if p.proj_flatten_px > 0:
-        f = flatten(f, b, p.proj_flatten_px)
+        sh, mean = shading(f, b, p.proj_flatten_px, order)
+        shade = (sh - mean).astype(np.float32)
+        f = (f - sh + mean).astype(np.float32)
     if b > 0:
         f[:b], f[H - b:], f[:, :b], f[:, W - b:] = 0.0, 0.0, 0.0, 0.0
     phis, mats, counts = radon_geometry(H, W, p.proj_angle_step_deg, b,
@@ -112,7 +138,7 @@ def radon(fr: Frame) -> tuple[NDArray[np.float64], NDArray[np.float64], int, tup
         cv2.reduce(r, 0, cv2.REDUCE_SUM, dst=sums[i:i + 1], dtype=cv2.CV_32F)
     ok = counts > 0
     P = np.where(ok, sums / np.where(ok, counts, 1.0), np.nan)
-    return phis, P, level, (H, W)
+    return phis, P, level, (H, W), shade
 
 
 def projection_pairs(
@@ -256,11 +282,41 @@ def short_border_pair(fr: Frame, m1: Measured, m2: Measured, snr: float
 def detect_projection(fr: Frame, anchor: Measured | None = None) -> Detection | None:
     """Projection search on the current channel (see the module docstring, step 7).
 
-    ``anchor``: the grey search's single good border, if any (:func:`anchored_pair`).
+    ``anchor``: the grey search's single good border, if any (:func:`anchored_pair`). When
+    it finds no pair and there is no anchor, a second pass with the light cone's shading
+    removed as a local plane (``proj_linear_pass``, :func:`projection_pass`).
     """
     p = fr.params
-    phis, P, level, (H, W) = radon(fr)
+    det = projection_pass(fr, anchor)
+    if det is None and anchor is None and p.proj_linear_pass and fr.px_scale >= 1.0:
+        fr.count("projection_linear_pass")
+        det = projection_pass(fr, None, linear=True)
+        if det is not None:
+            fr.count("projection_linear")
+    return det
+
+
+def projection_pass(fr: Frame, anchor: Measured | None = None, linear: bool = False
+                    ) -> Detection | None:
+    """One pass of the projection search (:func:`detect_projection`).
+
+    ``linear`` (``proj_linear_pass``): the level image is flattened by the local plane
+    (:func:`shading` of order 1), pairs are ``proj_linear_min_width_px`` to
+    ``proj_linear_max_width_px`` wide, and the borders are refined and measured on the
+    full-resolution channel minus the same shading (upsampled).
+    """
+    p = fr.params
+    phis, P, level, (H, W), shade = radon(fr, 1 if linear else 0)
+    if linear and p.proj_linear_max_width_px > 0:
+        fr = dataclasses.replace(fr, params=dataclasses.replace(
+            p, max_width_px=min(p.max_width_px, p.proj_linear_max_width_px * fr.px_scale)))
     cands = projection_pairs(fr, P, H, W)
+    if linear and shade is not None and cands:
+        # cv2.resize maps the level's pixel centres onto the full image's as the pyramid does
+        hf, wf = fr.image_f.shape
+        up = cv2.resize(shade, (wf, hf), interpolation=cv2.INTER_LINEAR)
+        fr = dataclasses.replace(fr, image_f=(fr.image_f - up).astype(np.float32))
+    p = fr.params
     if p.proj_min_step_contrast != p.min_step_contrast:
         # the borders' contrast floor (per-line test, pair confidence): proj_min_step_contrast
         fr = dataclasses.replace(fr, params=dataclasses.replace(
@@ -314,6 +370,10 @@ def detect_projection(fr: Frame, anchor: Measured | None = None) -> Detection | 
             fr.count("projection_pair_failed")
             continue
         m1, m2 = pair[0], pair[1]
+        if linear and (pair_width(fr.camera, m1.line, m2.line)
+                       < p.proj_linear_min_width_px * fr.px_scale):
+            fr.count("projection_linear_narrow")  # proj_linear_min_width_px
+            continue
         if anchor is not None and p.proj_anchor_min_px < p.proj_anchor_max_px:
             checked = anchored_pair(fr, m1, m2, anchor, snr)
             if checked is None:
