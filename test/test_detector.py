@@ -881,9 +881,10 @@ def test_strip_polish_straightens_borders_that_leave_the_rim():
     assert all(res.truth.fully_in_view for res in frames)
     found = _correct_detections(frames, {}, "new")
     assert found == 2, found
-    # (segment_polish, after it, re-locates these two borders too: off for "old")
-    assert _wrong_detections(frames, CAM, {"strip_polish": False,
-                                           "segment_polish": 0}) == 2  # the test can fail
+    # (segment_polish and inlier_polish, after it, re-locate these two borders too: off for
+    # "old")
+    assert _wrong_detections(frames, CAM, {"strip_polish": False, "segment_polish": 0,
+                                           "inlier_polish": False}) == 2  # the test can fail
     # the same at 320x240 (gravel, clear and moderate water, 1.8-3.6 m)
     cam = CameraModel.default(320, 240)
     _assert_no_wrong_but_without(_bench_frames((647, 664, 943), cam), cam,
@@ -924,8 +925,10 @@ def test_segment_polish_relocates_borders_along_growth_and_field_joints():
     frames = (_bench_frames((322,), CAM, seed=9) + _bench_frames((178,), CAM, seed=10)
               + _bench_frames((495,), CAM, seed=13))
     assert [res.truth.fully_in_view for res in frames] == [True, True, False]
-    _assert_found_only_with_defaults(frames, CAM, {"segment_polish": 0})
-    assert _wrong_detections(frames, CAM, {"segment_polish": 0}) == 3  # the test can fail
+    # (inlier_polish, after it, re-locates these borders too: off for "old")
+    _assert_found_only_with_defaults(frames, CAM, {"segment_polish": 0, "inlier_polish": False})
+    assert _wrong_detections(frames, CAM, {"segment_polish": 0,
+                                           "inlier_polish": False}) == 3  # the test can fail
 
 
 def test_either_round_8_rule_fixes_a_border_beside_growth():
@@ -941,6 +944,34 @@ def test_either_round_8_rule_fixes_a_border_beside_growth():
     assert _wrong_detections(frames, CAM, {"segment_polish": 0, "colour_partner": False}) == 1
 
 
+def test_inlier_polish_relocates_a_border_refined_across_growth_or_stones():
+    # gravel, clear and moderately turbid water, pipes fully in view at 1.3-1.9 m (benchmark
+    # 640x480: seed 2 frame 1428, seed 8 frame 115, seed 11 frame 191): one border was
+    # refined through the silhouette over part of its length and along the edges of growth
+    # patches inside the pipe or of stones beside it over the rest, 1.0-2.2 deg tilted and
+    # 4.4-9.6 px off (wrong detections); strip_polish and segment_polish kept it. The line
+    # with the most stations' edge points within 0.5 px, of those within 3 deg and 8 px of
+    # it, is the silhouette (8-18 more of 40 stations), measured then within 0.3 px
+    frames = (_bench_frames((1428,), CAM, seed=2) + _bench_frames((115,), CAM, seed=8)
+              + _bench_frames((191,), CAM, seed=11))
+    assert all(res.truth.fully_in_view for res in frames)
+    _assert_found_only_with_defaults(frames, CAM, {"inlier_polish": False})
+    assert _wrong_detections(frames, CAM, {"inlier_polish": False}) == 3  # the test can fail
+
+
+def test_an_inlier_polished_border_needs_only_the_colour_partner_limits():
+    # sand, moderately turbid water, pipes fully in view at 1.0 and 2.4 m (benchmark 640x480,
+    # seed 20 frame 1352, seed 4 frame 819): a border refined 1.9-2.1 deg across the
+    # silhouette (4.1-6.8 px off, wrong); inlier_polish finds the silhouette (18-25 more of
+    # 40 stations), but beside bright growth its step fraction is 0.21 and its sharpness
+    # 1.27 (frame 1352), and the lit pipe inside is as bright as the sand (far-window ratio
+    # 0.24, frame 819): within the colour_partner_* limits, not the per-line tests' own
+    frames = _bench_frames((1352,), CAM, seed=20) + _bench_frames((819,), CAM, seed=4)
+    assert all(res.truth.fully_in_view for res in frames)
+    _assert_found_only_with_defaults(frames, CAM, {"inlier_polish_partner_limits": False})
+    assert _wrong_detections(frames, CAM, {"inlier_polish_partner_limits": False}) == 2
+
+
 def test_segment_polish_keeps_a_border_its_stations_do_not_confirm():
     # pipes partly in view at 0.56 and 0.85 m (benchmark frames, 640x480, gravel in clear
     # water seed 7, sand in murky water seed 10): one border is short (110-140 px of inlier
@@ -952,8 +983,10 @@ def test_segment_polish_keeps_a_border_its_stations_do_not_confirm():
     # on, from a colour-verified grey pair whose borders segment_polish leaves in place.)
     frames = _bench_frames((914,), CAM, seed=7) + _bench_frames((266,), CAM, seed=10)
     assert all(res.truth.in_view and not res.truth.fully_in_view for res in frames)
+    # (inlier_polish, after it, re-locates one of these borders again: off for "old")
     _assert_no_wrong_but_without(frames, CAM, {"segment_polish_max_turn_deg": 90.0,
-                                                "colour_partner": False}, 2)
+                                                "colour_partner": False,
+                                                "inlier_polish": False}, 2)
 
 
 def test_projection_borders_keep_the_strip_line_when_it_is_better_supported():
@@ -1339,10 +1372,12 @@ def test_a_short_line_beside_the_pipe_is_no_direct_partner():
     frames = _bench_frames((528,), CAM, seed=4)
     assert frames[0].truth.fully_in_view
     # (grey_step_max_sign_changes now keeps the true pair, ranked before the wrong one, and
-    # segment_polish re-locates the wrong partner onto the border: both off for "old")
+    # segment_polish and inlier_polish re-locate the wrong partner onto the border: all off
+    # for "old")
     _assert_no_wrong_but_without(frames, CAM, {"partner_direct_support_ratio": 0.0,
                                                "grey_step_max_sign_changes": -1,
-                                               "segment_polish": 0}, 1)
+                                               "segment_polish": 0,
+                                               "inlier_polish": False}, 1)
 
 
 def test_the_colour_fallback_measures_no_direct_partner():
@@ -1413,7 +1448,9 @@ def test_a_line_crossing_the_border_is_not_kept_by_its_step_runs():
     # 20 and 35 px off, without it)
     frames = _bench_frames((456, 981), CAM, seed=10)
     assert all(res.truth.fully_in_view for res in frames)
-    _assert_no_wrong_but_without(frames, CAM, {"grey_step_runs_min_support": 0.0}, 2)
+    # (inlier_polish re-locates one of these wrong borders: off for "old")
+    _assert_no_wrong_but_without(frames, CAM, {"grey_step_runs_min_support": 0.0,
+                                               "inlier_polish": False}, 2)
 
 
 def test_a_coloured_pair_is_not_rejected_by_its_dark_rim_in_the_band_profile():

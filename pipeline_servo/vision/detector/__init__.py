@@ -143,6 +143,16 @@ keeps Canny + ``cv2.HoughLines`` at its heart and adds what makes it reliable:
    touch the silhouette over part of its length the floor-to-pipe step has the other sign
    there, which the signed strip projection averages to about zero, and the stations follow
    the growth's inner edge; the border was refined 1-3° tilted, 3-12 px off at one end.
+   Last, on images at least ``pixel_scale_width`` wide, each border is **inlier-polished**
+   (``inlier_polish``, :func:`~.polish.inlier_polish`): of the lines within
+   ``±inlier_polish_angle_deg`` and ``±inlier_polish_shift_px`` of it, the one with the most
+   stations whose strongest edge point lies within ``inlier_polish_tol_px`` of it
+   (:func:`~.polish.inlier_search`, a fine Hough transform of the stations' edge points)
+   replaces it when it has ``inlier_polish_min_gain`` more of them and, measured, stays within
+   ``inlier_polish_max_drift_px`` and passes the per-line tests (the ``colour_partner_*``
+   limits with ``inlier_polish_partner_limits``): the refit of a Hough line is a local
+   optimum, and a border refined through the silhouette over part of its length and along
+   growth or stones over the rest is tilted 0.6-2.2°; the silhouette is straight and sharp.
 7. **Decision**: the most likely pair whose ``confidence`` ≥ ``min_confidence``, else "no
    pipeline" (``status`` ``"no_pipe"`` or ``"single_border"``; it never invents a border).
    **Colour fallback** (``colour_fallback``, BGR input only): when the grey search finds no pair,

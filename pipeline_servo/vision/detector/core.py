@@ -42,6 +42,7 @@ from pipeline_servo.vision.detector.params import (
     UnusableImageError,
 )
 from pipeline_servo.vision.detector.polish import (
+    inlier_polish,
     make_detection,
     segment_polish,
     single_detection,
@@ -143,8 +144,9 @@ def detect_full(fr: Frame, gray: NDArray[np.uint8]) -> tuple[Detection, Measured
     Edges and Hough (:mod:`.edges`), screening and refinement (:mod:`.measure`), pairing
     (:mod:`.pairing`), the partner search when only one good border was found (with the
     lines near-parallel to it measured without the screening cut, :func:`partner_lines`),
-    strip polish and output (:mod:`.polish`); when that finds no pair, a colour-verified
-    partner (:func:`~.pairing.colour_partner_pair`, ``colour_partner``). Also returns,
+    strip, segment and inlier polish and output (:mod:`.polish`); when that finds no pair,
+    a colour-verified partner (:func:`~.pairing.colour_partner_pair`, ``colour_partner``).
+    Also returns,
     when the result is ``"single_border"``, that border's measurement (the projection
     search's anchor, ``proj_anchor_min_px``), else ``None``.
     """
@@ -179,7 +181,7 @@ def detect_full(fr: Frame, gray: NDArray[np.uint8]) -> tuple[Detection, Measured
         if best is None:  # a partner failing a grey per-line test, with the pipe's colour
             best = colour_partner_pair(fr, cands)
     if best is not None and best[2] >= p.min_confidence:
-        m1, m2 = segment_polish(fr, *strip_polish(fr, best[0], best[1]))
+        m1, m2 = inlier_polish(fr, *segment_polish(fr, *strip_polish(fr, best[0], best[1])))
         return make_detection(fr, m1, m2, best[2], "detected", len(lines)), None
     good = [m for m in cands if m.ok]
     if good:

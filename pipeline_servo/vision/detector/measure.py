@@ -68,6 +68,18 @@ def side_windows(p: DetectorParams, sc: float) -> tuple[float, float]:
     return near, near + (f - n) * sc
 
 
+def parabola_vertex(g0: NDArray[np.float64], g1: NDArray[np.float64],
+                    g2: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Sub-pixel offset of a maximum ``g1`` between its neighbours ``g0`` and ``g2``.
+
+    The vertex of the parabola through the three samples, in ``[−0.5, 0.5]`` samples (0
+    where they are not concave).
+    """
+    den = g0 - 2.0 * g1 + g2
+    safe = np.where(den < -1e-9, den, -1.0)
+    return np.clip(np.where(den < -1e-9, 0.5 * (g0 - g2) / safe, 0.0), -0.5, 0.5)
+
+
 def measure_batch(
     fr: Frame, lines: list[Line] | NDArray[np.float64], n_st: int, half: float, n_iter: int,
     along: tuple[float, ...], far_step: bool = False, smooth: int = 0,
@@ -138,10 +150,7 @@ def measure_batch(
     g2 = np.take_along_axis(gw, km[:, :, None] + 1, axis=2)[:, :, 0]
     g0 = np.where(np.isfinite(g0), g0, g1)
     g2 = np.where(np.isfinite(g2), g2, g1)
-    den = g0 - 2.0 * g1 + g2
-    safe = np.where(den < -1e-9, den, -1.0)
-    dlt = np.clip(np.where(den < -1e-9, 0.5 * (g0 - g2) / safe, 0.0), -0.5, 0.5)
-    e_off = offs[km] + dlt * q
+    e_off = offs[km] + parabola_vertex(g0, g1, g2) * q
     valid = g1 >= (p.edge_min_gradient if min_gradient is None else min_gradient)
     pts = st + e_off[:, :, None] * L[:, None, :2]
     tol = (p.inlier_tol_px if inlier_tol is None else inlier_tol) * q

@@ -595,6 +595,68 @@ class DetectorParams:
         "on two short borders across an image corner of pipes partly in view, seed 7 frame "
         "914 and seed 10 frame 266, the segments followed the soft shading of the pipe's lit "
         "side and the measured line turned 1.28 and 1.58 deg, 7.7 and 8.7 px off; 90 = off)")
+    inlier_polish: bool = _p(
+        True, None, None, "images at least pixel_scale_width wide: after segment_polish, each "
+        "border of a full-search pair is re-located on the straight line with the most "
+        "stations' edge points near it (polish.inlier_search: of the lines within "
+        "±inlier_polish_angle_deg and ±inlier_polish_shift_px of the border, the one with the "
+        "most of its n_stations profiles whose strongest gradient within ±refine_search_px "
+        "lies within inlier_polish_tol_px of it, a fine Hough transform of the edge points) "
+        "when that line has inlier_polish_min_gain more stations than the border, measured "
+        "from it (edge search ±segment_polish_search_px) stays within "
+        "inlier_polish_max_drift_px of it and passes the per-line tests "
+        "(inlier_polish_partner_limits). The Tukey refit of a Hough line is a local optimum: "
+        "where growth patches or a field joint touch the silhouette, or stones lie along it, "
+        "the border was refined through the silhouette over part of its length and along the "
+        "growth's inner edge or the stones over the rest, 0.6-2.2 deg tilted, 3-10 px off at "
+        "one end (wrong detections, strip_polish and segment_polish kept it); the silhouette "
+        "is straight and sharp over the whole chord, so its edge points lie on one line (the "
+        "tilted border's within 0.5 px at 3-11 of 40 stations, the silhouette's at 14-35). "
+        "Benchmark seeds 1-26 at 640x480, all waters, against round 9: 17 more correct "
+        "detections (clear 4, moderate 7, murky 6), none lost, false+wrong 122 -> 100 of "
+        "39000; 177 borders re-located, their median offset from the truth 0.86 -> 0.40 px "
+        "(88 nearer by more than 0.3 px, 6 farther), the 127 of them within 1.5 px before "
+        "within 1.52 px after. Grey channel only: on the colour-opponent channel the pipe's "
+        "colour edges are soft (10-12 of 40 stations within 0.5 px), and on tiles a line along "
+        "tile edges beside a correct colour-fallback border won (seed 3 frame 850, seed 9 "
+        "frame 716: made wrong, 1.7 -> 3.5 and 0.6 -> 8.6 px; 2 made correct, seed 21 frame "
+        "1155 and seed 22 frame 783, raw images). False = off")
+    inlier_polish_angle_deg: float = _p(
+        3.0, 0.25, 10.0, "see inlier_polish: rotation range [deg] about the chord's midpoint "
+        "(steps of proj_refine_angle_deg; the tilted borders: 0.2-2.2 deg)")
+    inlier_polish_shift_px: float = _p(
+        8.0, 1.0, 40.0, "see inlier_polish: shift range [px, scaled] (steps of 0.25 px; the "
+        "tilted borders: up to 8.3 px off at the chord's midpoint, seed 22 frame 783)")
+    inlier_polish_tol_px: float = _p(
+        0.5, 0.05, 10.0, "see inlier_polish: a station counts for a line when its edge point "
+        "lies within this of it [px]. A sharp silhouette's edge points lie within it; on "
+        "gravel, lines through stones collect edge points within inlier_tol_px (1 px) at "
+        "9-24 of 40 stations (the tilted borders), and with 1 px the best of the ~4000 lines "
+        "searched was a line across a correct border 5-7 stations ahead of it (seed 2 frame "
+        "606: made wrong, 0.2 -> 4.1 px; seed 3 frame 1086: 0.2 -> 2.1 px); with 0.5 px they "
+        "are 1-2 stations ahead")
+    inlier_polish_min_gain: float = _p(
+        0.15, 0.0, 1.0, "see inlier_polish: min gain in stations of the searched line over the "
+        "border, as a fraction of n_stations (6 of 40; the 22 borders of seeds 1-26 it moved "
+        "from more than 3 px off to within 3 px: 6-25). With 0.1 (4 of 40), on seeds 1-5, "
+        "twice as many borders were re-located (98 against 47, without the drift test and "
+        "the grey-channel gate), none more made correct, and seed 4 frame 1320's correct "
+        "border 0.6 -> 2.6 px")
+    inlier_polish_max_drift_px: float = _p(
+        2.0, 0.0, 100.0, "see inlier_polish: max distance [px, scaled] of the measured line from "
+        "the searched one at the ends of its chord: the refit of edge points that cover part "
+        "of the chord only can tilt (seed 4 frame 1320: 4.4 px, the border 0.6 -> 2.6 px off "
+        "the truth; seed 5 frame 1020: 2.3 px, 0.4 -> 1.7 px; the 22 borders made correct: at "
+        "most 1.85 px)")
+    inlier_polish_partner_limits: bool = _p(
+        True, None, None, "see inlier_polish: the re-located border may pass the per-line "
+        "tests with the colour_partner_* limits of the step fraction, sharpness and far-window "
+        "ratio (Measured.partner_ok): it is the border of a pair already accepted, on a line "
+        "with many more stations' edge points; bright growth beside a silhouette widens the "
+        "profile's range (step fraction 0.21 and 0.25, seed 20 frame 1352, seed 26 frame 951), "
+        "a pipe's dark rim makes it sharp (1.27 there, 1.49 seed 4 frame 1202), its lit "
+        "inside can be as bright as the floor (far ratio 0.24, seed 4 frame 819; 9 of the 177 "
+        "re-located borders of seeds 1-26). False: the per-line tests' own limits")
     # -- projection search (fallback when the Canny/Hough searches find no pair)
     projection_search: bool = _p(
         True, None, None, "colour images: when the Canny/Hough searches (grey, then colour) "

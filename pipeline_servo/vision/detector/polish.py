@@ -6,6 +6,8 @@ full search): each border re-located on projections of a strip along it
 (:func:`strip_refine`, which the projection search also uses) and measured again;
 :func:`segment_polish` (``segment_polish``, full search, after it): re-located on strip
 projections cut into segments, each of its own sign (:func:`segment_refine`);
+:func:`inlier_polish` (``inlier_polish``, full search, last): re-located on the straight
+line with the most stations' edge points near it (:func:`inlier_search`);
 :func:`make_detection` builds the result of a pair (polished), :func:`single_detection` the
 ``"single_border"`` result.
 """
@@ -22,7 +24,12 @@ from numpy.typing import NDArray
 from pipeline_servo.vision.camera import CameraModel
 from pipeline_servo.vision.detector.frame import Frame
 from pipeline_servo.vision.detector.lines import Line, chord, to_image_px
-from pipeline_servo.vision.detector.measure import Measured, measure_batch, measured_from
+from pipeline_servo.vision.detector.measure import (
+    Measured,
+    measure_batch,
+    measured_from,
+    parabola_vertex,
+)
 from pipeline_servo.vision.detector.params import Detection
 
 
@@ -120,6 +127,113 @@ def segment_polish(fr: Frame, m1: Measured, m2: Measured) -> tuple[Measured, Mea
         turn = math.degrees(math.acos(min(1.0, abs(float(new.line[:2] @ r[0][:2])))))
         out.append(new if (new.ok and mb["support"][1] >= mb["support"][0]
                            and turn <= p.segment_polish_max_turn_deg) else m)
+    return out[0], out[1]
+
+
+def inlier_search(fr: Frame, ln: Line, angle_deg: float, shift_px: float
+                  ) -> tuple[Line, int, int, int] | None:
+    """The straight line with the most stations' edge points near ``ln`` (``inlier_polish``).
+
+    ``n_stations`` profiles across ``ln`` (each point the mean of 5 samples along it) cover
+    every line rotated within ``±angle_deg`` (steps of ``proj_refine_angle_deg``, about the
+    chord's midpoint) and shifted within ``±shift_px`` (0.25 px steps); a line's count is the
+    number of stations whose strongest gradient (either sign, at least ``edge_min_gradient``)
+    within ``±refine_search_px`` of it lies within ``inlier_polish_tol_px`` of it: the
+    support of :func:`~.measure.measure_batch` without the refit, for all lines at once (a
+    fine Hough transform of the edge points; the Tukey refit of a Hough line is a local
+    optimum, the maximum over the window is not). Returns the best line (most stations, then
+    the largest sum of their gradients), its count, the count of ``ln`` itself and the
+    number of stations; ``None`` when ``ln`` does not cross the image.
+    """
+    p = fr.params
+    half, tol = p.refine_search_px, p.inlier_polish_tol_px
+    seg = chord(fr.camera, ln, margin=half + 3.0)
+    if seg is None:
+        return None
+    n0 = ln[:2]
+    w0 = np.array([-n0[1], n0[0]])
+    mid = seg.mean(axis=0)
+    half_len = 0.5 * float(np.hypot(*(seg[1] - seg[0])))
+    n_d = max(1, round(angle_deg / p.proj_refine_angle_deg))
+    dd = np.radians(p.proj_refine_angle_deg) * np.arange(-n_d, n_d + 1)
+    hw = math.floor(half)
+    R = math.ceil(shift_px + half_len * math.tan(float(dd[-1])) / math.cos(float(dd[-1]))
+                  + half) + hw + 2
+    offs = np.arange(-R, R + 1, dtype=float)
+    K = p.n_stations
+    st = seg[0] + ((np.arange(K) + 0.5) / K)[:, None] * (seg[1] - seg[0])  # (K, 2)
+    al = np.arange(-2.0, 2.01, 1.0)
+    P = (st[:, None, None, :] + offs[None, :, None, None] * n0
+         + al[None, None, :, None] * w0)  # (K, O, A, 2)
+    Pi = to_image_px(fr.camera, fr.distorted, P).astype(np.float32).reshape(K, -1, 2)
+    prof = cv2.remap(fr.image_f, Pi, None, cv2.INTER_LINEAR,
+                     borderMode=cv2.BORDER_REPLICATE).reshape(K, offs.size, al.size).mean(axis=2)
+    g = np.zeros_like(prof)
+    g[:, 1:-1] = 0.5 * np.abs(prof[:, 2:] - prof[:, :-2])
+    # strongest |g| in the window of 2 hw + 1 samples centred on each sample j
+    win = np.lib.stride_tricks.sliding_window_view(g, 2 * hw + 1, axis=1)  # (K, O-2hw, W)
+    arg = win.argmax(axis=2) + np.arange(win.shape[1])[None, :]  # index into offs
+    ai = np.clip(arg, 1, offs.size - 2)
+    rows = np.arange(K)[:, None]
+    g0, g1, g2 = g[rows, ai - 1], g[rows, ai], g[rows, ai + 1]
+    # (K, O - 2 hw): the edge point of the window centred at offs[j + hw]
+    e_loc = offs[ai] + parabola_vertex(g0, g1, g2)
+    strong = g1 >= p.edge_min_gradient
+    a0 = math.atan2(float(n0[1]), float(n0[0]))
+    shifts = np.arange(-shift_px, shift_px + 1e-9, 0.25)
+    nrm = np.stack([np.cos(a0 + dd), np.sin(a0 + dd)], axis=1)  # (D, 2)
+    c = -(nrm @ mid)[:, None] - shifts[None, :]  # (D, S): line n·x + c = 0
+    # the line's offset along n0 at each station: n·(st + o n0) + c = 0
+    o = -((st @ nrm.T).T[:, None, :] + c[:, :, None]) / (nrm @ n0)[:, None, None]  # (D, S, K)
+    j = np.clip(np.rint(o).astype(int) + R - hw, 0, e_loc.shape[1] - 1)
+    kk = np.broadcast_to(np.arange(K), j.shape)
+    e = e_loc[kk, j]
+    inl = strong[kk, j] & (np.abs(e - o) <= tol)
+    cnt = inl.sum(axis=2)
+    gs = np.where(inl, g1[kk, j], 0.0).sum(axis=2)
+    key = cnt * 1e6 + gs
+    ia, isf = np.unravel_index(int(np.argmax(key)), key.shape)
+    i0 = int(np.argmin(np.abs(shifts)))
+    best = np.array([nrm[ia, 0], nrm[ia, 1], float(c[ia, isf])])
+    return best, int(cnt[ia, isf]), int(cnt[n_d, i0]), K
+
+
+def inlier_polish(fr: Frame, m1: Measured, m2: Measured) -> tuple[Measured, Measured]:
+    """The borders of a full-search pair re-located by :func:`inlier_search` (``inlier_polish``).
+
+    A border whose best line in the window (``±inlier_polish_angle_deg``,
+    ``±inlier_polish_shift_px``) has ``inlier_polish_min_gain`` more stations (a fraction
+    of ``n_stations``) than the border itself is measured again from that line
+    (:func:`~.measure.measure_batch`, refitted, with the edge search
+    ``±segment_polish_search_px``) and replaced when the measured line lies within
+    ``inlier_polish_max_drift_px`` of the searched one at the ends of its chord (the
+    stations confirm it) and passes the per-line tests, or, with
+    ``inlier_polish_partner_limits``, the tests with the ``colour_partner_*`` limits
+    (``Measured.partner_ok``). Grey channel of images at least ``pixel_scale_width`` wide
+    only.
+    """
+    p = fr.params
+    if not p.inlier_polish or fr.px_scale < 1.0 or fr.polarity:
+        return m1, m2
+    out = []
+    for m in (m1, m2):
+        r = inlier_search(fr, m.line, p.inlier_polish_angle_deg,
+                          p.inlier_polish_shift_px * fr.px_scale)
+        if r is None or r[1] - r[2] < p.inlier_polish_min_gain * r[3]:
+            out.append(m)
+            continue
+        mb = measure_batch(fr, [r[0]], p.n_stations, p.segment_polish_search_px * fr.px_scale,
+                           3, (-2.0, -1.0, 0.0, 1.0, 2.0), far_step=True)
+        new = measured_from(fr, mb) if mb is not None and len(mb["support"]) == 1 else []
+        ends = chord(fr.camera, r[0], margin=0.0)
+        if (not new or ends is None or float(np.abs(ends @ new[0].line[:2] + new[0].line[2]).max())
+                > p.inlier_polish_max_drift_px * fr.px_scale):
+            out.append(m)
+        elif new[0].ok or (p.inlier_polish_partner_limits and new[0].partner_ok):
+            fr.count("inlier_polished")
+            out.append(new[0])
+        else:
+            out.append(m)
     return out[0], out[1]
 
 
