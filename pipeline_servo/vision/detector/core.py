@@ -146,9 +146,8 @@ def detect_full(fr: Frame, gray: NDArray[np.uint8]) -> tuple[Detection, Measured
     lines near-parallel to it measured without the screening cut, :func:`partner_lines`),
     strip, segment and inlier polish and output (:mod:`.polish`); when that finds no pair,
     a colour-verified partner (:func:`~.pairing.colour_partner_pair`, ``colour_partner``).
-    Also returns,
-    when the result is ``"single_border"``, that border's measurement (the projection
-    search's anchor, ``proj_anchor_min_px``), else ``None``.
+    Also returns, when the result is ``"single_border"``, that border's measurement (the
+    projection search's anchor, ``proj_anchor_min_px``), else ``None``.
     """
     edges, level, dxdy = edge_map(fr, gray)
     lines = hough(fr, edges, level, dxdy)

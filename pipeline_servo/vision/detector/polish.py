@@ -228,11 +228,13 @@ def inlier_polish(fr: Frame, m1: Measured, m2: Measured) -> tuple[Measured, Meas
         ends = chord(fr.camera, r[0], margin=0.0)
         if (not new or ends is None or float(np.abs(ends @ new[0].line[:2] + new[0].line[2]).max())
                 > p.inlier_polish_max_drift_px * fr.px_scale):
+            fr.count("inlier_polish_drifted")  # the border is kept as it was
             out.append(m)
         elif new[0].ok or (p.inlier_polish_partner_limits and new[0].partner_ok):
             fr.count("inlier_polished")
             out.append(new[0])
         else:
+            fr.count("inlier_polish_failed")  # the re-measured line fails the per-line tests
             out.append(m)
     return out[0], out[1]
 
